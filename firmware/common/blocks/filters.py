@@ -1,0 +1,29 @@
+"""First-order filters in fixed point.
+
+``lowpass_q15``: ``y += alpha * (x - y)`` with ``alpha = T / (tau + T)`` in Q15, the backward
+Euler discretisation of ``tau * y' + y = x``. The state keeps ``FILT_EXTRA_BITS`` more fraction
+bits than the signal so that small inputs are not lost to rounding (a plain Q15 IIR stalls as soon
+as ``alpha * (x - y) < 1/2 LSB``, the classic fixed-point dead zone).
+"""
+
+from __future__ import annotations
+
+from firmware.common.fixedpoint import rshift_round, sat32
+
+FILT_EXTRA_BITS = 8
+
+
+def lowpass_init(x: int) -> int:
+    """Filter state that outputs ``x`` at once (no start-up transient)."""
+    return x << FILT_EXTRA_BITS
+
+
+def lowpass_step(state: int, x: int, alpha_q15: int) -> int:
+    """One step of the first-order low-pass; returns the new state (read it with lowpass_out)."""
+    err = (x << FILT_EXTRA_BITS) - state
+    return state + rshift_round(err * alpha_q15, 15)
+
+
+def lowpass_out(state: int) -> int:
+    """Filter output in the input's format, rounded half up and saturated to 32 bit."""
+    return sat32(rshift_round(state, FILT_EXTRA_BITS))

@@ -1,0 +1,36 @@
+"""Latched diagnostic trouble codes (DTCs) with their reasons.
+
+A DTC is one bit of a 16-bit mask (the ``DtcMask`` signal of the status frame). Setting it
+latches it until the ECU is reset, and the first occurrence is recorded with the tick it happened
+on, a reason code and one freeze value (the measurement that tripped it, in its own format), so
+the report can say *why* without a float in the tick.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(slots=True)
+class DtcRecord:
+    bit: int
+    first_tick: int
+    freeze_value: int
+
+
+@dataclass(slots=True)
+class DtcMemory:
+    mask: int = 0
+    records: dict[int, DtcRecord] = field(default_factory=dict)
+
+    def set(self, bit: int, tick: int, freeze_value: int = 0) -> bool:
+        """Latch ``bit``; returns True when it was newly set."""
+        m = 1 << bit
+        if self.mask & m:
+            return False
+        self.mask |= m
+        self.records[bit] = DtcRecord(bit, tick, freeze_value)
+        return True
+
+    def is_set(self, bit: int) -> bool:
+        return bool(self.mask & (1 << bit))

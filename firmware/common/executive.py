@@ -1,0 +1,74 @@
+"""Firmware executive: fixed-order periodic tasks, tick counter, software watchdog.
+
+``Executive.tick()`` is the 1 ms timer interrupt of a real ECU. It runs the base task every tick,
+then the 10 ms task and the 100 ms task when due, always in that order, and counts ticks in an
+integer. It never reads a clock: the adapter around it decides when a tick happens (a lockstep
+sync frame or a wall-clock deadline), which is why a lockstep run repeats bit for bit.
+
+No exception escapes a tick: a task that raises puts the application into its safe state
+(``app.fail_safe``) and records the failure. A software watchdog expects the base task to kick it
+every tick (the application kicks only at the end of a completed 1 ms task); if the kicks stop
+for ``wdg_timeout_ticks`` the application is forced into its safe state as a real window
+watchdog would reset the MCU into limp-home.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+TASK_10MS_DIV = 10
+TASK_100MS_DIV = 100
+
+
+class App(Protocol):
+    def task_1ms(self, tick: int) -> None: ...
+    def task_10ms(self, tick: int) -> None: ...
+    def task_100ms(self, tick: int) -> None: ...
+    def fail_safe(self, tick: int, reason: int) -> None: ...
+
+
+FAIL_TASK_EXCEPTION = 1
+FAIL_WATCHDOG = 2
+
+
+class Executive:
+    def __init__(self, app: App, wdg_timeout_ticks: int = 5) -> None:
+        self.app = app
+        self.tick_count = 0
+        self.wdg_timeout_ticks = wdg_timeout_ticks
+        self.wdg_counter = wdg_timeout_ticks
+        self.task_errors = 0
+        self.wdg_trips = 0
+        self.last_error: str | None = None
+
+    def kick(self) -> None:
+        """Watchdog refresh; called by the application at the end of its base task."""
+        self.wdg_counter = self.wdg_timeout_ticks
+
+    def tick(self) -> None:
+        t = self.tick_count
+        self._run(self.app.task_1ms, t)
+        if t % TASK_10MS_DIV == 0:
+            self._run(self.app.task_10ms, t)
+        if t % TASK_100MS_DIV == 0:
+            self._run(self.app.task_100ms, t)
+        self.wdg_counter -= 1
+        if self.wdg_counter <= 0:
+            self.wdg_trips += 1
+            self.wdg_counter = self.wdg_timeout_ticks
+            self._safe(t, FAIL_WATCHDOG)
+        self.tick_count = t + 1
+
+    def _run(self, task, t: int) -> None:  # type: ignore[no-untyped-def]
+        try:
+            task(t)
+        except Exception as exc:  # noqa: BLE001 - the tick must never raise
+            self.task_errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            self._safe(t, FAIL_TASK_EXCEPTION)
+
+    def _safe(self, t: int, reason: int) -> None:
+        try:
+            self.app.fail_safe(t, reason)
+        except Exception as exc:  # noqa: BLE001
+            self.last_error = f"fail_safe raised {type(exc).__name__}: {exc}"

@@ -1,0 +1,51 @@
+"""Entry point of the ECU and plant child processes: ``python -m hil.child ecu|plant RUNDIR``.
+
+Each child reads ``RUNDIR/run_config.json``, opens its own python-can bus, runs its timing
+driver and writes its results into RUNDIR. SIGTERM and SIGINT stop the loop; results and the
+frame log are still written (the log is flushed on every exit path).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+
+
+def _install_stop(stop: threading.Event) -> None:
+    def handler(signum, frame):  # type: ignore[no-untyped-def]
+        stop.set()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def main(argv: list[str]) -> int:
+    from hil.runner import RunConfig, run_ecu_node, run_plant_node
+    from hil.transport import open_bus
+
+    role, rundir = argv[0], Path(argv[1])
+    cfg = RunConfig.load(rundir)
+    stop = threading.Event()
+    _install_stop(stop)
+    bus = open_bus(cfg.interface, cfg.channel)
+    try:
+        if role == "ecu":
+            print("READY", flush=True)
+            run_ecu_node(cfg, bus, stop)
+        elif role == "plant":
+            setpoints = np.load(rundir / "setpoints.npy")
+            run_plant_node(cfg, bus, stop, setpoints, progress=True)
+        else:
+            print(f"error: unknown role {role!r}", file=sys.stderr)
+            return 2
+    finally:
+        bus.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
