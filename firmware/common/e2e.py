@@ -20,7 +20,9 @@ Receiver rules (``e2e_check``), in the order they are applied:
 2. First good frame after reset (``last_counter == -1``) -> ``E2E_OK``; the sequence starts there.
 3. Counter equal to the last one -> ``E2E_REPEATED``, rejected (a stuck sender or a replayed frame
    must not look fresh to the controller).
-4. Counter not ``(last + 1) mod 16`` -> ``E2E_SKIPPED``, rejected, but ``last_counter`` follows the
+4. Counter not ``(last + 1) mod 16`` -> ``E2E_SKIPPED`` (frames already rejected for a bad CRC
+   since the last good one widen the accepted step by their number, so a corrupted burst costs
+   exactly its own frames), rejected, but ``last_counter`` follows the
    received counter so the next in-sequence frame is accepted again (resynchronisation after one
    rejected frame instead of a permanent lock-out).
 5. Otherwise ``E2E_OK``.
@@ -102,10 +104,11 @@ class E2ERxState:
     target, as reported in ``ETB_DIAG``).
     """
 
-    __slots__ = ("last_counter", "n_ok", "n_bad_crc", "n_repeated", "n_skipped")
+    __slots__ = ("last_counter", "lost", "n_ok", "n_bad_crc", "n_repeated", "n_skipped")
 
     def __init__(self) -> None:
         self.last_counter = -1
+        self.lost = 0  # frames rejected for a bad CRC since the last good one
         self.n_ok = 0
         self.n_bad_crc = 0
         self.n_repeated = 0
@@ -138,10 +141,18 @@ def e2e_check(state: E2ERxState, payload: bytes | bytearray, data_id: int) -> in
     """
     if len(payload) < 2 or payload[0] != crc8_profile2(payload, data_id):
         state.n_bad_crc = _inc_u16(state.n_bad_crc)
+        if state.lost < COUNTER_MASK - 1:
+            state.lost += 1
         return E2E_BAD_CRC
     counter = payload[1] & COUNTER_MASK
     last = state.last_counter
-    if last < 0 or counter == ((last + 1) & COUNTER_MASK):
+    lost = state.lost
+    state.lost = 0
+    delta = (counter - last) & COUNTER_MASK
+    # The frames already rejected for their CRC explain a gap of up to ``lost`` counts: the
+    # first good frame after them is in sequence, not skipped (it would otherwise be a second,
+    # spurious rejection of a perfectly good frame).
+    if last < 0 or 1 <= delta <= 1 + lost:
         state.last_counter = counter
         state.n_ok = _inc_u16(state.n_ok)
         return E2E_OK

@@ -1,0 +1,30 @@
+"""Shared helpers for the tests that run whole HIL scenarios."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from hil.runner import RunConfig, load_trace, run
+
+
+def run_scenario(out: Path, **kw) -> tuple[dict, dict]:
+    """Run one scenario (virtual transport, lockstep unless told) and return (metrics, trace)."""
+    kw.setdefault("transport", "virtual")
+    kw.setdefault("plot", False)
+    if kw["transport"] == "virtual":
+        kw.setdefault("channel", f"test-{out.name}")
+    cfg = RunConfig(out=str(out), **kw)
+    metrics = run(cfg)
+    assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(metrics))
+    return metrics, load_trace(out)
+
+
+def payloads(log: Path) -> list[tuple[str, str]]:
+    """(id, data) of every frame of a candump -L log, timestamps and channel aside."""
+    out = []
+    for line in log.read_text().splitlines():
+        parts = line.split()
+        ident, _, data = parts[2].partition("#")
+        out.append((ident, data))
+    return out
