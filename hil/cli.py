@@ -69,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `hil params | head`
+        sys.stderr.close()
+        return 0
     except Exception as exc:  # noqa: BLE001 - user-facing: one line, no traceback
         from hil.runner import RunError
 

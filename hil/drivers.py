@@ -95,8 +95,10 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
             if now - deadline > PERIOD_NS:
                 st.deadline_misses += 1
             prev_start = now
-        for msg in node.tx_frames(k):
+        tx = node.tx_frames(k)
+        for msg in tx:
             bus.send(msg)
+        for msg in tx:  # logged after sending: in lockstep this overlaps the ECU's tick
             log.tx(msg, k)
         if lockstep and not ecu_silent:
             t_guard = time.monotonic() + LOCKSTEP_GUARD_S

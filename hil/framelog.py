@@ -10,6 +10,7 @@ two lockstep runs give identical files.
 
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 
@@ -18,6 +19,11 @@ import can
 from hil.busload import frame_bits
 
 BITRATE = 1_000_000
+
+
+@functools.cache
+def _frame_time_s(dlc: int, extended: bool) -> float:
+    return frame_bits(dlc, True, extended) / BITRATE
 
 
 class FrameLog:
@@ -33,7 +39,7 @@ class FrameLog:
     def _stamp(self, msg: can.Message, k: int, is_rx: bool) -> None:
         if self.lockstep:
             t = max(self._t_free_s, k / 1000.0)
-            self._t_free_s = t + frame_bits(msg.dlc, True, msg.is_extended_id) / BITRATE
+            self._t_free_s = t + _frame_time_s(msg.dlc, msg.is_extended_id)
         else:
             t = msg.timestamp if msg.timestamp else time.time()
         msg.timestamp = t

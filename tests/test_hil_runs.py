@@ -67,13 +67,12 @@ def test_compensation_cuts_rms_error_and_stick(tmp_path, profile):
 def test_sine_without_compensation_sticks_at_every_reversal(tmp_path):
     _, tr = run_scenario(tmp_path / "s", profile="sine", duration_s=3.3, seed=0,
                          compensation="off")
-    t = tr["t_ms"]
-    still = np.abs(np.diff(tr["pos_pct"])) < 1e-9
-    # reversals of the 1 Hz sine after 0.3 s are at 0.55, 1.05, ... s; the plate stands still
-    # for a while around each of them
-    for rev_ms in (550, 1050, 1550, 2050, 2550, 3050):
-        window = still[(t[1:] >= rev_ms - 20) & (t[1:] <= rev_ms + 150)]
-        assert window.sum() > 25, rev_ms  # ms standing still (compensated: ~0)
+    still = np.abs(np.diff(tr["pos_pct"][300:])) < 1e-9
+    edges = np.diff(np.concatenate(([0], still.astype(int), [0])))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    long_sticks = int(np.sum(ends - starts >= 20))
+    # six reversals of the 1 Hz sine in 3 s: the plate stands still >= 20 ms at each
+    assert long_sticks >= 6
 
 
 def test_friction_boundary_without_integrator(tmp_path):

@@ -117,8 +117,8 @@ def split_pass(frames: EtbFrames, profile: str, duration_s: float,
 
     # exclusive leaves: codec, Message construction, firmware tick, physics, frame log
     orig_enc, orig_dec = FrameCodec.encode_protected, FrameCodec.decode_raw
-    FrameCodec.encode_protected = _timed(orig_enc, acc["codec_encode"], leaves)  # type: ignore[method-assign]
-    FrameCodec.decode_raw = _timed(orig_dec, acc["codec_decode"], leaves)  # type: ignore[method-assign]
+    setattr(FrameCodec, "encode_protected", _timed(orig_enc, acc["codec_encode"], leaves))  # noqa: B010
+    setattr(FrameCodec, "decode_raw", _timed(orig_dec, acc["codec_decode"], leaves))  # noqa: B010
     orig_msg = can.Message
     msg_acc = acc["can_message"]
 
@@ -132,8 +132,9 @@ def split_pass(frames: EtbFrames, profile: str, duration_s: float,
         return m
 
     can.Message = make_message  # type: ignore[misc,assignment]  # ecu_node/node use can.Message
-    ecu.executive.tick = _timed(ecu.executive.tick, acc["ecu_firmware_tick"], leaves)  # type: ignore[method-assign]
-    plant.plant.step_tick = _timed(plant.plant.step_tick, acc["plant_physics"], leaves)  # type: ignore[method-assign]
+    ex, phys = ecu.executive, plant.plant
+    ex.tick = _timed(ex.tick, acc["ecu_firmware_tick"], leaves)  # type: ignore[method-assign]
+    phys.step_tick = _timed(phys.step_tick, acc["plant_physics"], leaves)  # type: ignore[method-assign]
     if log is not None:
         log.tx = _timed(log.tx, acc["frame_log"], leaves)  # type: ignore[method-assign]
         log.rx = _timed(log.rx, acc["frame_log"], leaves)  # type: ignore[method-assign]

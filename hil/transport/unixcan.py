@@ -44,6 +44,7 @@ LOG = logging.getLogger(__name__)
 #: Environment variable naming the base directory that holds one sub-directory per channel.
 ENV_DIR = "HIL_CAN_DIR"
 DEFAULT_CHANNEL = "hil0"
+_STAT_EVERY_NS = 2_000_000  # 2 ms
 SOCK_SUFFIX = ".sock"
 
 #: Wire format: magic, flags, dlc, data length, arbitration id, 64 data bytes (72 bytes).
@@ -193,6 +194,7 @@ class UnixCanBus(can.BusABC):
         self._fd = self._sock.fileno()
         self._peers: dict[str, socket.socket] = {}
         self._dir_mtime = -1
+        self._last_stat_ns = 0
         self._dir_settled = False
         self._rxq: collections.deque[can.Message] = collections.deque()
         self._rx_lock = threading.Lock()
@@ -247,7 +249,14 @@ class UnixCanBus(can.BusABC):
         """Re-read the member list, but only when the directory changed (one stat per send).
 
         Directory mtimes are coarse (one clock tick), so a listing taken within ``_SETTLE_NS`` of
-        the last change could miss a same-tick change; such listings are repeated until settled."""
+        the last change could miss a same-tick change; such listings are repeated until settled.
+        The stat itself is skipped for ``_STAT_EVERY_NS`` after a settled check: at 1 kHz with
+        several frames per tick it was a measurable share of the lockstep loop, and a member
+        that joins is still seen within that time (one that leaves is caught by ECONNREFUSED)."""
+        now = time.monotonic_ns()
+        if self._dir_settled and now - self._last_stat_ns < _STAT_EVERY_NS:
+            return
+        self._last_stat_ns = now
         try:
             mtime = os.stat(self._dir).st_mtime_ns
         except FileNotFoundError:
