@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import gc
 import sys
 from pathlib import Path
 from types import FrameType
@@ -154,12 +155,18 @@ def traced_tick(node: EcuNode, trace: Trace) -> list[can.Message]:
     inner = ex.tick
 
     def tick() -> None:
+        # No garbage collection inside the window: gc callbacks (hypothesis registers one that
+        # reads time.perf_counter) are not tick code, and the target has no collector.
+        gc_on = gc.isenabled()
+        gc.disable()
         old = sys.getprofile()
         sys.setprofile(trace.hook)
         try:
             inner()
         finally:
             sys.setprofile(old)
+            if gc_on:
+                gc.enable()
 
     ex.tick = tick  # type: ignore[method-assign]
     try:
