@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hilrun import payloads, run_scenario
 
 from firmware.etb.calibration import build_calibration
 from plant_emulator.etb_params import DEFAULT_ETB
-from hilrun import payloads, run_scenario
 
 GOLDEN = "tests/golden/etb_staircase_seed7.log"
 
