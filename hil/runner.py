@@ -128,8 +128,6 @@ def validate(cfg: RunConfig) -> tuple[np.ndarray, EtbFrames]:
     except (ProfileError, CalibrationError, FaultError, DbcError, TransportError) as exc:
         raise RunError(str(exc)) from None
     cfg.interface, cfg.channel = interface, channel
-    if cfg.mode == "realtime" and interface == "virtual":
-        pass  # supported: two threads of this process
     return setpoints, frames
 
 

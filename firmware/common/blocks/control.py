@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from firmware.common.blocks.filters import lowpass_init, lowpass_out, lowpass_step
-from firmware.common.fixedpoint import isqrt, rshift_round, sat, sat32, sign
+from firmware.common.fixedpoint import div_round, isqrt, rshift_round, sat, sat32, sign
 
 TICK_HZ = 1000  # 1 ms base task; every per-tick gain below assumes it
 
@@ -225,9 +225,7 @@ def duty_from_voltage(v_q8: int, vbat_v_q8: int) -> int:
     duty limit downstream bounds the result anyway.
     """
     vb = vbat_v_q8 if vbat_v_q8 > 256 else 256
-    num = v_q8 << 15
-    q = (2 * num + vb) // (2 * vb)  # round half up, see fixedpoint.div_round
-    return sat32(q)
+    return div_round(v_q8 << 15, vb)
 
 
 # --------------------------------------------------------------------------- feed-forwards
