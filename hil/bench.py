@@ -48,10 +48,25 @@ def _machine() -> dict:
     }
 
 
-def _timed_run(cfg: RunConfig) -> tuple[dict, float]:
+_COMMON_KEYS = ("transport", "channel", "simulated_s", "realtime_factor", "task_1ms_median_us",
+                "loop_median_us", "interrupted")
+
+
+def _bench_run(profile: str, mode: str, duration_s: float, channel: str, out: str,
+               keys: tuple[str, ...]) -> tuple[dict, dict]:
+    """One bench run on the unix transport; returns (all metrics, the reported subset)."""
+    _log(f"{mode}, profile {profile}, {duration_s:g} s simulated, unix transport ({channel})")
+    cfg = RunConfig(profile=profile, duration_s=duration_s, mode=mode, transport="unix",
+                    channel=channel, out=out, plot=False)
     t0 = time.monotonic()
     metrics = run(cfg)
-    return metrics, time.monotonic() - t0
+    wall = time.monotonic() - t0
+    _log(f"{mode} done: realtime factor {_fmt(metrics.get('realtime_factor'))}, "
+         f"deadline misses {metrics.get('deadline_misses')}, "
+         f"1 ms task median {_fmt(metrics.get('task_1ms_median_us'))} us, {wall:.1f} s wall")
+    report = {"profile": profile, "wall_s": round(wall, 3), "out": out}
+    report.update({k: metrics.get(k) for k in _COMMON_KEYS + keys})
+    return metrics, report
 
 
 def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
@@ -59,59 +74,19 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
     """Run the lockstep and the realtime benchmark; returns a JSON-ready dict."""
     channel = f"bench-{os.getpid()}"
     machine_before = _machine()
-
-    _log(f"lockstep, profile track, {duration_s:g} s simulated, unix transport ({channel})")
-    ls_cfg = RunConfig(profile="track", duration_s=duration_s, mode="lockstep",
-                       transport="unix", channel=f"{channel}-ls", out=f"{out}/lockstep",
-                       plot=False)
-    ls, ls_wall = _timed_run(ls_cfg)
-    _log(f"lockstep done: realtime factor {_fmt(ls.get('realtime_factor'))}, "
-         f"1 ms task median {_fmt(ls.get('task_1ms_median_us'))} us, "
-         f"{ls_wall:.1f} s wall")
-
-    _log(f"realtime, profile sine, {realtime_duration_s:g} s, unix transport ({channel})")
-    rt_cfg = RunConfig(profile="sine", duration_s=realtime_duration_s, mode="realtime",
-                       transport="unix", channel=f"{channel}-rt", out=f"{out}/realtime",
-                       plot=False)
-    rt, rt_wall = _timed_run(rt_cfg)
-    _log(f"realtime done: deadline misses {rt.get('deadline_misses')}, "
-         f"jitter p99 {_fmt(rt.get('period_jitter_p99_us'))} us, {rt_wall:.1f} s wall")
+    ls, ls_report = _bench_run("track", "lockstep", duration_s, f"{channel}-ls",
+                               f"{out}/lockstep", ("task_1ms_p99_us",))
+    _, rt_report = _bench_run(
+        "sine", "realtime", realtime_duration_s, f"{channel}-rt", f"{out}/realtime",
+        ("deadline_misses_ecu", "deadline_misses_plant", "period_jitter_p50_us",
+         "period_jitter_p99_us", "period_jitter_max_us", "plant_period_jitter_p99_us"))
 
     rt_factor = ls.get("realtime_factor")
     task_med = ls.get("task_1ms_median_us")
     cores = os.cpu_count() or 0
     return {
-        "lockstep": {
-            "profile": "track",
-            "transport": ls.get("transport"),
-            "channel": ls.get("channel"),
-            "simulated_s": ls.get("simulated_s"),
-            "wall_s": round(ls_wall, 3),
-            "realtime_factor": rt_factor,
-            "task_1ms_median_us": task_med,
-            "task_1ms_p99_us": ls.get("task_1ms_p99_us"),
-            "loop_median_us": ls.get("loop_median_us"),
-            "interrupted": ls.get("interrupted"),
-            "out": ls_cfg.out,
-        },
-        "realtime": {
-            "profile": "sine",
-            "transport": rt.get("transport"),
-            "channel": rt.get("channel"),
-            "simulated_s": rt.get("simulated_s"),
-            "wall_s": round(rt_wall, 3),
-            "realtime_factor": rt.get("realtime_factor"),
-            "deadline_misses_ecu": rt.get("deadline_misses_ecu"),
-            "deadline_misses_plant": rt.get("deadline_misses_plant"),
-            "period_jitter_p50_us": rt.get("period_jitter_p50_us"),
-            "period_jitter_p99_us": rt.get("period_jitter_p99_us"),
-            "period_jitter_max_us": rt.get("period_jitter_max_us"),
-            "plant_period_jitter_p99_us": rt.get("plant_period_jitter_p99_us"),
-            "task_1ms_median_us": rt.get("task_1ms_median_us"),
-            "loop_median_us": rt.get("loop_median_us"),
-            "interrupted": rt.get("interrupted"),
-            "out": rt_cfg.out,
-        },
+        "lockstep": ls_report,
+        "realtime": rt_report,
         "machine": {**machine_before, "load_average_after": _loadavg()},
         "targets": {
             "lockstep_realtime_factor": {

@@ -126,30 +126,33 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
 
 
 # ---------------------------------------------------------------------------- ECU
-def _ecu_tick(node: EcuNode, bus: can.BusABC, st: LoopStats, t_loop0: int) -> None:
+def _ecu_tick(node: EcuNode, bus: can.BusABC, st: LoopStats, rx_ns: int) -> None:
+    """Tick, send, and record the task cost and the loop cost (``rx_ns`` of receive work +
+    tick + encode + send; time spent waiting for frames is not work and is not counted)."""
     t0 = time.perf_counter_ns()
     out = node.tick()
     t1 = time.perf_counter_ns()
     for msg in out:
         bus.send(msg)
     st.task_ns.append(t1 - t0)
-    st.loop_ns.append(time.perf_counter_ns() - t_loop0)
+    st.loop_ns.append(rx_ns + time.perf_counter_ns() - t0)
     st.ticks += 1
 
 
 def run_ecu_lockstep(node: EcuNode, bus: can.BusABC, stop: threading.Event) -> LoopStats:
     st = LoopStats()
     t_start = time.perf_counter_ns()
-    t_loop0 = None
+    rx_ns = 0
     while not stop.is_set() and not node.stopped:
         msg = bus.recv(timeout=0.1)
         if msg is None:
             continue
-        if t_loop0 is None:
-            t_loop0 = time.perf_counter_ns()
-        if node.on_frame(msg):
-            _ecu_tick(node, bus, st, t_loop0)
-            t_loop0 = None
+        t0 = time.perf_counter_ns()
+        is_sync = node.on_frame(msg)
+        rx_ns += time.perf_counter_ns() - t0
+        if is_sync:
+            _ecu_tick(node, bus, st, rx_ns)
+            rx_ns = 0
     st.wall_s = (time.perf_counter_ns() - t_start) / 1e9
     return st
 
@@ -177,7 +180,7 @@ def run_ecu_realtime(node: EcuNode, bus: can.BusABC, stop: threading.Event,
             deadline += missed * PERIOD_NS
         while (msg := bus.recv(timeout=0.0)) is not None:
             node.on_frame(msg)
-        _ecu_tick(node, bus, st, now)
+        _ecu_tick(node, bus, st, time.perf_counter_ns() - now)
         if time.perf_counter_ns() > deadline + PERIOD_NS:
             st.deadline_misses += 1
     st.wall_s = (time.perf_counter_ns() - t_start) / 1e9

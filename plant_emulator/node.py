@@ -12,7 +12,7 @@ status) and writes every frame it sends or receives to the candump log.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import can
 import numpy as np
@@ -41,9 +41,10 @@ class FaultPlan:
     rep_left: int = 0
     drop_until: int = -1
     stopped_from: int | None = None
-    tps2_offset: list[tuple[int, float]] = field(default_factory=list)
+    tps2_offset_pct: float | None = None  # set on the tick a tps2-offset fault starts
 
     def start_tick(self, k: int) -> None:
+        self.tps2_offset_pct = None
         for f in self.faults:
             if f.at_ms != k:
                 continue
@@ -56,7 +57,7 @@ class FaultPlan:
             elif f.kind == "plant-stop":
                 self.stopped_from = k
             elif f.kind == "tps2-offset":
-                self.tps2_offset.append((k, float(f.value or 0.0)))
+                self.tps2_offset_pct = float(f.value or 0.0)
 
 
 class PlantNode:
@@ -105,9 +106,8 @@ class PlantNode:
     def tx_frames(self, k: int) -> list[can.Message]:
         plan = self.plan
         plan.start_tick(k)
-        for t0, off in plan.tps2_offset:
-            if t0 == k:
-                self.plant.tps2_offset_pct = off
+        if plan.tps2_offset_pct is not None:
+            self.plant.tps2_offset_pct = plan.tps2_offset_pct
         sensors = self.plant.sample_sensors()
         self._last_sensors = sensors
         out: list[can.Message] = []
