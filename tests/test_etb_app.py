@@ -423,12 +423,6 @@ def test_shaper_reaches_setpoint_exactly_within_limits(start: int, sp: int) -> N
         assert abs(dv) <= (SHP.acc_q22 if speeding_up else SHP.dec_q22), k
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "FIRMWARE BUG (reported): shaper_step computes the braking speed sqrt(2 dec d) from the "
-    "distance *before* this tick's travel, so braking starts one tick late and the reference "
-    "arrives at ~sqrt(2 dec vmax T) (~290 %/s for a 0->100 % move) and the arrival snap sets "
-    "v to 0 in one tick (a_ref ~ -289000 %/s^2, 7.6x dec)."
-))
 @pytest.mark.parametrize(("start", "sp"), [(0, 25600), (25600, 0)])
 def test_shaper_arrival_respects_dec(start: int, sp: int) -> None:
     vs, _, _ = run_shaper(start, sp)

@@ -59,20 +59,30 @@ def test_compensation_cuts_rms_error_and_stick(tmp_path, profile):
     for c in ("coulomb", "stribeck"):
         assert m[c]["rms_error_pct"] <= 0.5 * m["off"]["rms_error_pct"], (c, m)
         assert m[c]["max_stick_ms"] <= 20.0, (c, m[c]["max_stick_ms"])
-    if profile == "sine":  # stick-slip at every reversal without compensation
+    if profile == "sine":  # stick-slip without compensation (per reversal: test below)
         assert m["off"]["max_stick_ms"] > 100.0
-        assert m["off"]["stick_events"] >= 8
+
+
+def _reversals_with_a_stick(tr: dict, min_ms: int = 20) -> list[bool]:
+    """For each reversal of the 1 Hz sine (0.55, 1.05, ... s): did the plate stand still for
+    >= ``min_ms`` in a stick that overlaps the 400 ms after it? (The uncompensated plate lags;
+    a stick may also span several reversals, the plate skipping a half cycle.)"""
+    still = np.abs(np.diff(tr["pos_pct"])) < 1e-9
+    edges = np.diff(np.concatenate(([0], still.astype(int), [0])))
+    runs = [(a, b) for a, b in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0],
+                                   strict=True) if b - a >= min_ms]
+    n = len(tr["pos_pct"])
+    revs = range(550, n - 400, 500)
+    return [any(a < r + 400 and b > r for a, b in runs) for r in revs]
 
 
 def test_sine_without_compensation_sticks_at_every_reversal(tmp_path):
-    _, tr = run_scenario(tmp_path / "s", profile="sine", duration_s=3.3, seed=0,
-                         compensation="off")
-    still = np.abs(np.diff(tr["pos_pct"][300:])) < 1e-9
-    edges = np.diff(np.concatenate(([0], still.astype(int), [0])))
-    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
-    long_sticks = int(np.sum(ends - starts >= 20))
-    # six reversals of the 1 Hz sine in 3 s: the plate stands still >= 20 ms at each
-    assert long_sticks >= 6
+    _, off = run_scenario(tmp_path / "off", profile="sine", duration_s=3.5, seed=0,
+                          compensation="off")
+    _, on = run_scenario(tmp_path / "on", profile="sine", duration_s=3.5, seed=0)
+    per_rev_off = _reversals_with_a_stick(off)
+    assert len(per_rev_off) == 6 and all(per_rev_off)
+    assert not any(_reversals_with_a_stick(on))
 
 
 def test_friction_boundary_without_integrator(tmp_path):

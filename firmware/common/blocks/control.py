@@ -76,8 +76,8 @@ def shaper_reset(s: ShaperState, pos_q8: int) -> None:
 def shaper_step(p: ShaperParams, s: ShaperState, sp_q8: int) -> tuple[int, int, int]:
     """Move the reference towards ``sp_q8`` within the velocity/acceleration limits.
 
-    The velocity target is ``sign(d) * min(vmax, sqrt(2 * dec * |d|))``: the fastest speed from
-    which the remaining distance ``d`` can still be braked at ``dec``. The velocity moves to the
+    The velocity target is ``sign(d) * min(vmax, u)`` with ``u`` the fastest speed from which
+    the distance left after this tick's move can still be braked at ``dec``. The velocity moves to the
     target by at most ``acc`` (speeding up) or ``dec`` (braking) per tick. Arrival within one
     step snaps to the setpoint, so the reference ends exactly on it.
 
@@ -91,7 +91,15 @@ def shaper_step(p: ShaperParams, s: ShaperState, sp_q8: int) -> tuple[int, int, 
         return sp_q8, 0, 0
     d = target - s.r_q22
     v = s.v_q22
-    v_allow = isqrt(2 * p.dec_q22 * (d if d >= 0 else -d))
+    dist = d if d >= 0 else -d
+    speed = v if v >= 0 else -v
+    # Fastest new speed u from which the distance left *after* this tick's move,
+    # |d| - (|v| + u) / 2, can still be braked at dec (u^2 / (2 dec)):
+    # u^2 + dec u - dec (2|d| - |v|) <= 0. Taking the distance before the move instead starts
+    # braking a tick late and arrives at speed, then stops in one tick far beyond dec.
+    dec = p.dec_q22
+    room = 2 * dist - speed
+    v_allow = (isqrt(dec * dec + 4 * dec * room) - dec) >> 1 if room > 0 else 0
     v_tgt = sign(d) * (p.vmax_q22 if v_allow > p.vmax_q22 else v_allow)
     dv = v_tgt - v
     braking = (v > 0 and dv < 0) or (v < 0 and dv > 0)
