@@ -77,9 +77,9 @@ def shaper_step(p: ShaperParams, s: ShaperState, sp_q8: int) -> tuple[int, int, 
     """Move the reference towards ``sp_q8`` within the velocity/acceleration limits.
 
     The velocity target is ``sign(d) * min(vmax, u)`` with ``u`` the fastest speed from which
-    the distance left after this tick's move can still be braked at ``dec``. The velocity moves to the
-    target by at most ``acc`` (speeding up) or ``dec`` (braking) per tick. Arrival within one
-    step snaps to the setpoint, so the reference ends exactly on it.
+    the distance left after this tick's move can still be braked at ``dec``. The velocity
+    moves to the target by at most ``acc`` (speeding up) or ``dec`` (braking) per tick.
+    Arrival within one step snaps to the setpoint, so the reference ends exactly on it.
 
     Returns ``(r_pct_q8, v_pctps_q8, a_pctps2)``: reference position (% Q8), velocity (%/s Q8)
     and acceleration (%/s^2, Q0).
