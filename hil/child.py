@@ -7,6 +7,7 @@ frame log are still written (the log is flushed on every exit path).
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -24,18 +25,27 @@ def _install_stop(stop: threading.Event) -> None:
 
 
 def main(argv: list[str]) -> int:
+    role, rundir = argv[0], Path(argv[1])
+    try:
+        return _run(role, rundir)
+    except Exception as exc:  # noqa: BLE001 - one line for the user; HIL_DEBUG=1 re-raises
+        if os.environ.get("HIL_DEBUG"):
+            raise
+        print(f"error: {role} process: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+def _run(role: str, rundir: Path) -> int:
     from hil.runner import RunConfig, run_ecu_node, run_plant_node
     from hil.transport import open_bus
 
-    role, rundir = argv[0], Path(argv[1])
     cfg = RunConfig.load(rundir)
     stop = threading.Event()
     _install_stop(stop)
     bus = open_bus(cfg.interface, cfg.channel)
     try:
         if role == "ecu":
-            print("READY", flush=True)
-            run_ecu_node(cfg, bus, stop)
+            run_ecu_node(cfg, bus, stop, ready=lambda: print("READY", flush=True))
         elif role == "plant":
             setpoints = np.load(rundir / "setpoints.npy")
             run_plant_node(cfg, bus, stop, setpoints, progress=True)

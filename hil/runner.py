@@ -21,6 +21,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,7 +29,7 @@ import can
 import numpy as np
 
 from firmware.ecu_node import make_ecu
-from firmware.etb.calibration import CalibrationError, resolve
+from firmware.etb.calibration import CalibrationError, build_calibration, resolve
 from hil.busload import bus_load_from_dbc, bus_load_from_frames
 from hil.drivers import run_ecu_lockstep, run_ecu_realtime, run_plant
 from hil.faults import Fault, FaultError, ecu_stop_tick, parse_fault
@@ -121,7 +122,7 @@ def validate(cfg: RunConfig) -> tuple[np.ndarray, EtbFrames]:
                 raise RunError(f"unknown profile {cfg.profile!r} "
                                f"(choose from {', '.join(PROFILES)} or use --profile-csv)")
             setpoints = make_profile(cfg.profile, cfg.duration_s, cfg.seed)
-        resolve(cfg.calibration_overrides())
+        build_calibration(cfg.calibration_overrides())  # the full build: derived values too
         cfg.parsed_faults()
         frames = EtbFrames()
         interface, channel = resolve_transport(cfg.transport, cfg.channel)
@@ -132,9 +133,12 @@ def validate(cfg: RunConfig) -> tuple[np.ndarray, EtbFrames]:
 
 
 # ---------------------------------------------------------------------------- node bodies
-def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event) -> dict:
+def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event,
+                 ready: Callable[[], None] | None = None) -> dict:
     frames = EtbFrames()
     ecu = make_ecu(frames, cfg.calibration_overrides(), ecu_stop_tick(cfg.parsed_faults()))
+    if ready is not None:
+        ready()  # only once the firmware is built: a start-up failure is seen as one
     if cfg.lockstep:
         st = run_ecu_lockstep(ecu, bus, stop)
     else:
@@ -236,9 +240,12 @@ def _run_processes(cfg: RunConfig, rundir: Path, stop: threading.Event) -> None:
         ecu = kids.start("ecu", rundir)
         _wait_ready(ecu, "ecu")
         plant = kids.start("plant", rundir)
+        stops_itself = ecu_stop_tick(cfg.parsed_faults()) is not None
         while plant.poll() is None:
             if stop.is_set():
                 break
+            if ecu.poll() is not None and (ecu.returncode != 0 or not stops_itself):
+                raise RunError(f"ecu process ended during the run (exit status {ecu.returncode})")
             time.sleep(0.05)
         if stop.is_set():
             return

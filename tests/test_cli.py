@@ -46,6 +46,8 @@ def _children_of(pid: int) -> list[int]:
     (["--set", "no_such_param=1"], "no_such_param"),
     (["--set", "pos_bandwidth_hz=abc"], "not a number"),
     (["--set", "duty_max=7"], "out of range"),
+    (["--set", "pos_bandwidth_hz=0.5", "--set", "pos_phase_margin_deg=30",
+      "--set", "pos_loop_delay_ms=0"], "too slow"),  # refused by the derived build
     (["--fault", "meteor@1"], "unknown fault"),
     (["--fault", "crc-corrupt@1"], "needs a value"),
     (["--mode", "warp"], "unknown mode"),

@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware.common.blocks.filters import (
+    ALPHA_EXACT_MIN_Q15,
     FILT_EXTRA_BITS,
     lowpass_init,
     lowpass_out,
@@ -44,7 +45,7 @@ from firmware.common.fixedpoint import (
     sign,
     sub_sat,
 )
-from firmware.etb.calibration import build_calibration
+from firmware.etb.calibration import CalibrationError, build_calibration
 
 HALF = Fraction(1, 2)
 BITS = st.sampled_from([8, 16, 32, 64])
@@ -291,7 +292,8 @@ def run_to_rest(state: int, x: int, alpha_q15: int, max_steps: int = 200_000) ->
 
 
 # The extra state bits remove the output dead zone for alpha_q15 >= 129: below that a state error
-# of up to 2**14 / alpha (> 1/2 output LSB) rounds to a zero increment (see the xfail below).
+# of up to 2**14 / alpha (> 1/2 output LSB) rounds to a zero increment (the calibration refuses
+# such filters).
 ALPHA_EXACT_MIN = 129
 
 
@@ -322,20 +324,13 @@ def test_default_calibration_filters_are_in_the_exact_region() -> None:
     assert cal.vel_fric.alpha_q15 >= ALPHA_EXACT_MIN
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "FIRMWARE BUG (reported): lowpass_step rounds the increment err*alpha/2**15 half up, so for "
-    "alpha_q15 <= 128 the state stalls up to 2**14/alpha state LSBs (> 1/2 output LSB) away from "
-    "the input; the calibration can produce alpha_q15 = 59 (vel_d with pos_bandwidth_hz=0.5, "
-    "pos_phase_margin_deg=30, pos_loop_delay_ms=0)."
-))
-def test_lowpass_converges_exactly_for_small_alpha_reachable_by_calibration() -> None:
-    cal = build_calibration(
-        {"pos_bandwidth_hz": 0.5, "pos_phase_margin_deg": 30.0, "pos_loop_delay_ms": 0.0}
-    )
-    alpha = cal.vel_d.alpha_q15
-    assert alpha < ALPHA_EXACT_MIN
-    for x0, x in ((0, 1000), (1000, 0), (0, 100_000), (-5000, 37)):
-        assert lowpass_out(run_to_rest(lowpass_init(x0), x, alpha)) == x
+def test_calibration_refuses_filters_outside_the_exact_region() -> None:
+    """A design that would need alpha_q15 = 59 (and stall) is refused with a clear error."""
+    with pytest.raises(CalibrationError, match="too slow for the fixed-point filter"):
+        build_calibration(
+            {"pos_bandwidth_hz": 0.5, "pos_phase_margin_deg": 30.0, "pos_loop_delay_ms": 0.0}
+        )
+    assert ALPHA_EXACT_MIN == ALPHA_EXACT_MIN_Q15
 
 
 @given(alpha=st.integers(16, ALPHA_EXACT_MIN - 1), x0=st.integers(-(1 << 12), 1 << 12),

@@ -36,6 +36,7 @@ from firmware.common.blocks.control import (
     SpringFfParams,
     VelocityParams,
 )
+from firmware.common.blocks.filters import ALPHA_EXACT_MIN_Q15
 
 T_S = 1.0 / TICK_HZ
 
@@ -132,9 +133,17 @@ def q(value: float, frac_bits: int) -> int:
     return math.floor(value * (1 << frac_bits) + 0.5)
 
 
-def alpha_q15(tau_s: float) -> int:
-    """Backward-Euler first-order filter coefficient T/(tau+T) in Q15."""
-    return q(T_S / (tau_s + T_S), 15)
+def alpha_q15(tau_s: float, what: str) -> int:
+    """Backward-Euler first-order filter coefficient T/(tau+T) in Q15.
+
+    Refuses a filter too slow for the filter state's resolution (``ALPHA_EXACT_MIN_Q15``)."""
+    a = q(T_S / (tau_s + T_S), 15)
+    if a < ALPHA_EXACT_MIN_Q15:
+        raise CalibrationError(
+            f"{what} time constant {tau_s * 1e3:.0f} ms is too slow for the fixed-point filter "
+            f"(at most {T_S * 1e3 * ((1 << 15) / ALPHA_EXACT_MIN_Q15 - 1):.0f} ms)"
+        )
+    return a
 
 
 @dataclass(frozen=True)
@@ -260,8 +269,8 @@ def build_calibration(overrides: Mapping[str, float] | None = None) -> EtbCal:
     return EtbCal(
         values=v,
         pid_design=d,
-        vel_d=VelocityParams(alpha_q15(d.d_filter_tau_s)),
-        vel_fric=VelocityParams(alpha_q15(v["vel_fric_tau_ms"] * 1e-3)),
+        vel_d=VelocityParams(alpha_q15(d.d_filter_tau_s, "derivative filter (PID design)")),
+        vel_fric=VelocityParams(alpha_q15(v["vel_fric_tau_ms"] * 1e-3, "vel_fric_tau_ms")),
         shaper=shaper,
         pid=pid,
         current=current,

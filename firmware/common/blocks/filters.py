@@ -11,6 +11,11 @@ from __future__ import annotations
 from firmware.common.fixedpoint import rshift_round, sat32
 
 FILT_EXTRA_BITS = 8
+# Smallest alpha for which the filter settles exactly on a constant input: below it the
+# increment err*alpha/2**15 rounds to zero while the state is still up to 2**14/alpha state LSBs
+# (more than 1/2 output LSB) away. With 8 extra bits that is alpha >= 129 (tau <= ~253 ms at
+# 1 kHz); the calibration refuses slower filters instead of building a filter that stalls.
+ALPHA_EXACT_MIN_Q15 = (1 << (14 - (FILT_EXTRA_BITS - 1))) + 1
 
 
 def lowpass_init(x: int) -> int:
