@@ -203,11 +203,11 @@ def test_tps_out_of_range_sets_dtc_and_limp(kw: dict[str, int], bit: int, freeze
     assert b.act(out)["Duty"] == 0 and b.act(out)["HBridgeEnable"] == 0
 
 
-def test_tps_out_of_range_in_init_blocks_run() -> None:
+def test_tps_out_of_range_in_init_goes_to_limp() -> None:
     b = Bench()
     for _ in range(60):
         b.step(30.0, tps1=100)
-    assert b.app.state != STATE_RUN
+    assert b.app.state == STATE_LIMP
     assert b.app.dtc.is_set(DTC_TPS1_RANGE)
 
 

@@ -123,10 +123,8 @@ def test_watchdog_trips_when_kicks_stop(timeout: int) -> None:
             trips.append(t)
     assert trips, "watchdog never tripped"
     assert all(t > last_kick for t in trips)
-    # The kick at tick 20 happens inside the tick, before that tick's decrement, so the current
-    # implementation trips after timeout-1 kick-less ticks (docstring: "for wdg_timeout_ticks").
-    # Accept both readings; the off-by-one is reported.
-    assert trips[0] - last_kick in (timeout - 1, timeout)
+    # trips on the timeout-th consecutive tick without a kick
+    assert trips[0] - last_kick == timeout
     # keeps tripping every `timeout` ticks while the kicks stay away
     assert all(b - a == timeout for a, b in zip(trips, trips[1:], strict=False))
     assert app.safe == [(t, FAIL_WATCHDOG) for t in trips]
@@ -150,7 +148,7 @@ def test_raising_task_also_starves_the_watchdog() -> None:
     reasons = [r for _, r in app.safe]
     assert reasons.count(FAIL_TASK_EXCEPTION) == 10
     assert FAIL_WATCHDOG in reasons
-    assert min(t for t, r in app.safe if r == FAIL_WATCHDOG) in (33, 34)  # last kick at 29
+    assert min(t for t, r in app.safe if r == FAIL_WATCHDOG) == 34  # last kick at 29
 
 
 # --------------------------------------------------------------------------- real ETB app

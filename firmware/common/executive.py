@@ -37,13 +37,14 @@ class Executive:
         self.tick_count = 0
         self.wdg_timeout_ticks = wdg_timeout_ticks
         self.wdg_counter = wdg_timeout_ticks
+        self._kicked = False
         self.task_errors = 0
         self.wdg_trips = 0
         self.last_error: str | None = None
 
     def kick(self) -> None:
         """Watchdog refresh; called by the application at the end of its base task."""
-        self.wdg_counter = self.wdg_timeout_ticks
+        self._kicked = True
 
     def tick(self) -> None:
         t = self.tick_count
@@ -52,7 +53,13 @@ class Executive:
             self._run(self.app.task_10ms, t)
         if t % TASK_100MS_DIV == 0:
             self._run(self.app.task_100ms, t)
-        self.wdg_counter -= 1
+        # A kicked tick reloads the counter; each tick without a kick counts down, so the
+        # watchdog trips on the wdg_timeout_ticks-th consecutive tick without one.
+        if self._kicked:
+            self.wdg_counter = self.wdg_timeout_ticks
+            self._kicked = False
+        else:
+            self.wdg_counter -= 1
         if self.wdg_counter <= 0:
             self.wdg_trips += 1
             self.wdg_counter = self.wdg_timeout_ticks

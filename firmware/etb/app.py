@@ -75,6 +75,10 @@ DTC_INFO: dict[int, tuple[str, str, str]] = {
     DTC_INTERNAL: ("INTERNAL_ERROR", "a task raised; safe state forced", "-"),
 }
 
+# DTCs that force LIMP. A stale battery voltage (AUX_TIMEOUT) only falls back to the nominal
+# 14 V, like rusEFI without a battery reading; it still keeps the ECU from engaging.
+LIMP_DTC_MASK = 0xFFFF & ~(1 << DTC_AUX_TIMEOUT)
+
 # Received messages (DBC names) and the signals the application reads from them.
 RX_SENSORS = "ETB_SENSORS"
 RX_DEMAND = "THROTTLE_DEMAND"
@@ -142,10 +146,14 @@ class EtbApp:
         inputs_ok = self._supervise_rx(tick)
         sensors_ok = inputs_ok and self._read_sensors(tick)
         if self.state == STATE_INIT:
-            self.valid_ticks = self.valid_ticks + 1 if sensors_ok else 0
-            if self.valid_ticks >= self.cal.init_valid_ticks and self.dtc.mask == 0:
-                self._engage()
-                self.state = STATE_RUN
+            if self.dtc.mask & LIMP_DTC_MASK:
+                # A fault found before the first engagement is a fault: show LIMP, not INIT.
+                self._enter_limp(tick)
+            else:
+                self.valid_ticks = self.valid_ticks + 1 if sensors_ok else 0
+                if self.valid_ticks >= self.cal.init_valid_ticks and self.dtc.mask == 0:
+                    self._engage()
+                    self.state = STATE_RUN
         elif self.state == STATE_RUN and not sensors_ok:
             self._enter_limp(tick)
         if self.state == STATE_RUN:
