@@ -123,6 +123,13 @@ def assert_same_frame(sent: can.Message, got: can.Message | None) -> None:
         assert got.error_state_indicator == sent.error_state_indicator
 
 
+def marks_local_frames_rx(bus: can.BusABC) -> bool:
+    """python-can's socketcan derives ``is_rx`` from MSG_DONTROUTE, which the kernel sets on
+    every frame sent from this host: on a local vcan even another socket's frames arrive with
+    ``is_rx=False``. The other transports mark frames from other members as received."""
+    return type(bus).__name__ != "SocketcanBus"
+
+
 class TestBackToBack:
     """The same behaviour on every transport (after python-can's back2back_test.py)."""
 
@@ -132,7 +139,7 @@ class TestBackToBack:
         a.send(msg)
         got = b.recv(TIMEOUT)
         assert_same_frame(msg, got)
-        assert got is not None and got.is_rx
+        assert got is not None and got.is_rx == marks_local_frames_rx(b)
         assert got.timestamp > 0
 
     @pytest.mark.parametrize("length", [0, 8, 12, 64])
@@ -173,7 +180,7 @@ class TestBackToBack:
         a.send(m2)
         got = [a.recv(TIMEOUT) for _ in range(3)]
         assert [g.arbitration_id for g in got if g] == [0x10, 0x20, 0x11]
-        assert [g.is_rx for g in got if g] == [False, True, False]
+        assert [g.is_rx for g in got if g] == [False, marks_local_frames_rx(a), False]
         assert b.recv(TIMEOUT) is not None and b.recv(0.05) is None  # m2 only, no echo of x
 
     def test_no_own_messages_by_default(self, make_bus: Callable[..., can.BusABC]) -> None:
