@@ -83,6 +83,10 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
     ecu_silent = False
     deadline = t_start
     prev_start = None
+    # Frames received in tick k are logged after tick k+1's frames have been sent, so that in
+    # lockstep the logging overlaps the ECU's tick instead of delaying the plant's next send.
+    # Log order stays bus order: rx of tick k before tx of tick k+1.
+    rx_pending: list[tuple[can.Message, int]] = []
     for k in range(n):
         if stop.is_set():
             break
@@ -98,7 +102,10 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
         tx = node.tx_frames(k)
         for msg in tx:
             bus.send(msg)
-        for msg in tx:  # logged after sending: in lockstep this overlaps the ECU's tick
+        for msg, k_rx in rx_pending:
+            log.rx(msg, k_rx)
+        rx_pending.clear()
+        for msg in tx:
             log.tx(msg, k)
         if lockstep and not ecu_silent:
             t_guard = time.monotonic() + LOCKSTEP_GUARD_S
@@ -110,17 +117,19 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
                     ecu_silent = True
                     st.ecu_silent_at_tick = k
                     break
-                log.rx(msg, k)
+                rx_pending.append((msg, k))
                 if node.on_frame(msg, k):
                     break
         else:
             while (msg := bus.recv(timeout=0.0)) is not None:
-                log.rx(msg, k)
+                rx_pending.append((msg, k))
                 node.on_frame(msg, k)
         node.integrate(k)
         st.ticks = k + 1
         if progress is not None and (k + 1) % every == 0:
             progress(k + 1, n)
+    for msg, k_rx in rx_pending:
+        log.rx(msg, k_rx)
     st.wall_s = (time.perf_counter_ns() - t_start) / 1e9
     return st
 
