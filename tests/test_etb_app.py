@@ -387,6 +387,14 @@ def test_battery_compensation_through_the_current_pi() -> None:
     assert (big, sat_dir) == (CUR.duty_max_q15, 1)
 
 
+def test_pid_integrator_holds_while_the_reference_moves() -> None:
+    s = PidState(int_q26=123 << 16)
+    pid_step(PID, s, 2560, 1000, 0, 0)  # 10 % error during a planned move
+    assert s.int_q26 == 123 << 16
+    pid_step(PID, s, 2560, 0, 0, 0)  # reference at rest: integrates
+    assert s.int_q26 > 123 << 16
+
+
 # --------------------------------------------------------------------------- shaper
 SHP = CAL.shaper
 
