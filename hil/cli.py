@@ -1,4 +1,5 @@
-"""``hil``: the bench's command line (``hil run``, ``hil bench``, ``hil bound``, ``hil busload``).
+"""``hil``: the bench's command line (``hil run``, ``hil bench``, ``hil bound``, ``hil busload``,
+``hil params``).
 
 User errors print one ``error: ...`` line and exit with status 2, never a traceback.
 """
@@ -9,15 +10,11 @@ import argparse
 import json
 import sys
 
-from hil.faults import FAULT_KINDS
-from hil.profiles import PROFILES
-from hil.transport import TRANSPORTS
+from canlayer.transport import TRANSPORTS
 
-KEY_METRICS = (
-    "rms_error_pct", "max_abs_error_pct", "rise_time_ms", "rise_time_bound_ms", "overshoot_pct",
-    "settling_time_ms", "steady_state_error_pct", "max_stick_ms", "frames_rejected",
-    "final_state", "limp_entered_ms", "deadline_misses", "period_jitter_p99_us",
-    "realtime_factor", "bus_load_pct",
+GENERIC_KEY_METRICS = (
+    "frames_rejected", "final_state", "limp_entered_ms", "deadline_misses",
+    "period_jitter_p99_us", "realtime_factor", "bus_load_pct",
 )
 
 
@@ -27,45 +24,62 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
-def _add_run(sub: argparse._SubParsersAction) -> None:
+def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
     p = sub.add_parser("run", help="run a HIL scenario")
-    p.add_argument("target", choices=["etb"], help="ECU target")
-    src = p.add_mutually_exclusive_group()
-    src.add_argument("--profile", default=None, help=f"setpoint profile: {', '.join(PROFILES)}")
-    src.add_argument("--profile-csv", default=None, help="CSV file with header t_s,setpoint_pct")
-    p.add_argument("--duration", type=float, default=2.0, help="simulated seconds (default 2)")
-    p.add_argument("--mode", default="lockstep", help="lockstep (default) or realtime")
-    p.add_argument("--transport", default="auto", help=f"{', '.join(TRANSPORTS)} (default auto)")
-    p.add_argument("--channel", default=None, help="bus channel (default hil0 / vcan0)")
-    p.add_argument("--seed", type=int, default=0, help="plant noise seed")
-    p.add_argument("--compensation", default="stribeck", help="off, coulomb or stribeck")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
-                   help="calibration override (see README / `hil params`)")
-    kinds = ", ".join(f"{k}:{v}@T" if v else f"{k}@T" for k, v in FAULT_KINDS.items())
-    p.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
-                   help=f"fault injection: {kinds}")
-    p.add_argument("--out", default="out/run", help="output directory (default out/run)")
-    p.add_argument("--no-plot", action="store_true", help="skip plot.png")
-    p.add_argument("--json", action="store_true", help="print all metrics as JSON")
+    tsub = p.add_subparsers(dest="target", required=True, metavar="TARGET",
+                            parser_class=_Parser)
+    for name, t in sorted(targets.items()):
+        tp = tsub.add_parser(name, help=t.description)
+        src = tp.add_mutually_exclusive_group()
+        src.add_argument("--profile", default=None,
+                         help=f"setpoint profile: {', '.join(t.profiles)} "
+                              f"(default {t.default_profile})")
+        src.add_argument("--profile-csv", default=None, help=f"CSV file with header {t.csv_header}")
+        tp.add_argument("--duration", type=float, default=2.0, help="simulated seconds (default 2)")
+        tp.add_argument("--mode", default="lockstep", help="lockstep (default) or realtime")
+        tp.add_argument("--transport", default="auto",
+                        help=f"{', '.join(TRANSPORTS)} (default auto)")
+        tp.add_argument("--channel", default=None, help="bus channel (default hil0 / vcan0)")
+        tp.add_argument("--seed", type=int, default=0, help="plant noise seed")
+        for opt in t.options:
+            tp.add_argument(f"--{opt.name}", default=None,
+                            help=f"{opt.help}: {', '.join(opt.choices)} (default {opt.default})")
+        tp.add_argument("--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
+                        help=f"calibration override (see `hil params {name}`)")
+        kinds = ", ".join(f"{k}:{v}@T" if v else f"{k}@T" for k, v in t.fault_kinds.items())
+        tp.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
+                        help=f"fault injection: {kinds}")
+        tp.add_argument("--out", default="out/run", help="output directory (default out/run)")
+        tp.add_argument("--no-plot", action="store_true", help="skip plot.png")
+        tp.add_argument("--json", action="store_true", help="print all metrics as JSON")
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        from hil.targets import TargetError, registry
+
+        targets = registry()
+    except TargetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     parser = _Parser(prog="hil", description=__doc__)
     sub = parser.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
-    _add_run(sub)
+    _add_run(sub, targets)
     b = sub.add_parser("bench", help="benchmark: lockstep speed, tick cost, realtime jitter")
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
     b.add_argument("--realtime-duration", type=float, default=60.0, help="realtime run (s)")
     b.add_argument("--out", default="out/bench")
-    bd = sub.add_parser("bound", help="time-optimal 10-90 %% rise time of a step")
+    bd = sub.add_parser("bound", help="time-optimal 10-90 %% rise time of a throttle step")
     bd.add_argument("--from-pct", type=float, default=10.0)
     bd.add_argument("--to-pct", type=float, default=80.0)
     bd.add_argument("--duty-max", type=float, default=0.9)
-    sub.add_parser("busload", help="bus load of dbc/etb.dbc at 1 Mbit/s")
-    sub.add_parser("params", help="list the ETB calibration parameters")
+    bl = sub.add_parser("busload", help="bus load of a target's DBCs at 1 Mbit/s")
+    bl.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
+    pp = sub.add_parser("params", help="list a target's calibration parameters")
+    pp.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
     args = parser.parse_args(argv)
     try:
-        return _dispatch(args)
+        return _dispatch(args, targets)
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
@@ -73,24 +87,25 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.close()
         return 0
     except Exception as exc:  # noqa: BLE001 - user-facing: one line, no traceback
-        from hil.runner import RunError
+        from canlayer.dbc import DbcError
+        from hil.config import RunError
 
-        if isinstance(exc, RunError):
+        if isinstance(exc, RunError | DbcError):
             print(f"error: {exc}", file=sys.stderr)
             return 2
         raise
 
 
-def _dispatch(args: argparse.Namespace) -> int:
+def _dispatch(args: argparse.Namespace, targets: dict) -> int:
     if args.cmd == "run":
-        return _cmd_run(args)
+        return _cmd_run(args, targets[args.target])
     if args.cmd == "bench":
-        from hil.bench import run_bench
+        from hil.benchmark import run_bench
 
         print(json.dumps(run_bench(args.duration, args.realtime_duration, args.out), indent=2))
         return 0
     if args.cmd == "bound":
-        from plant_emulator.bound import time_optimal_step
+        from plant_emulator.etb.time_optimal import time_optimal_step
 
         r = time_optimal_step(from_pct=args.from_pct, to_pct=args.to_pct,
                               duty_limit=args.duty_max)
@@ -98,12 +113,11 @@ def _dispatch(args: argparse.Namespace) -> int:
         print(json.dumps(r, indent=2))
         return 0
     if args.cmd == "busload":
-        from hil.busload import bus_load_from_dbc
-        from hil.frames import load_dbc
+        from canlayer.busload import bus_load_from_dbc
 
-        db = load_dbc()
+        spec = targets[args.target].bus_spec()
         for lockstep in (True, False):
-            r = bus_load_from_dbc(db, lockstep=lockstep)
+            r = bus_load_from_dbc(spec, lockstep=lockstep)
             print(f"{'lockstep' if lockstep else 'realtime'}: {r['total_pct']:.2f} % "
                   "worst case at 1 Mbit/s")
         return 0
@@ -116,26 +130,28 @@ def _dispatch(args: argparse.Namespace) -> int:
     return 2
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from hil.runner import RunConfig, RunError, parse_sets, run
+def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
+    from hil.config import RunConfig, RunError, parse_sets
+    from hil.runner import run
 
+    options = {o.name: getattr(args, o.name) for o in target.options
+               if getattr(args, o.name) is not None}
     cfg = RunConfig(
-        profile=args.profile if args.profile or args.profile_csv else "step",
-        profile_csv=args.profile_csv, duration_s=args.duration, mode=args.mode,
-        transport=args.transport, channel=args.channel, seed=args.seed,
-        compensation=args.compensation, sets=parse_sets(args.sets), faults=args.faults,
-        out=args.out, plot=not args.no_plot,
+        target=target.name, profile=args.profile, profile_csv=args.profile_csv,
+        duration_s=args.duration, mode=args.mode, transport=args.transport,
+        channel=args.channel, seed=args.seed, options=options, sets=parse_sets(args.sets),
+        faults=args.faults, out=args.out, plot=not args.no_plot,
     )
     m = run(cfg)
     if args.json:
         print(json.dumps(m, indent=2))
     else:
-        for k in KEY_METRICS:
+        for k in target.key_metrics + GENERIC_KEY_METRICS:
             v = m.get(k)
             print(f"{k:24s} {v:.3f}" if isinstance(v, float) else f"{k:24s} {v}")
         for d in m.get("dtcs", []):
             print(f"DTC {d['dtc']} at {d['first_ms']} ms: {d['reason']}")
-        print(f"results in {cfg.out}/ (metrics.json, frames.log, plot.png, trace.npz)")
+        print(f"results in {cfg.out}/ (metrics.json, frames.log, plot.png, trace.npz, bus.dbc)")
     if m.get("interrupted"):
         raise RunError(f"interrupted; partial results in {cfg.out}/")
     return 0

@@ -1,7 +1,8 @@
 """Timing drivers: who decides when a tick happens.
 
 ``lockstep``: the plant is the time master. It sends its frames of tick k (BENCH_SYNC last) and
-waits for the ECU's ETB_ACTUATION of tick k before integrating; the ECU runs one tick per
+waits for the ECU's tick-end frame of tick k (``HilTickEnd`` in the DBC: the throttle's
+ETB_ACTUATION) before integrating; the ECU runs one tick per
 BENCH_SYNC. No clock decides anything, so a run repeats bit for bit and goes as fast as the
 two processes can ping-pong.
 
@@ -23,11 +24,12 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from firmware.ecu_node import EcuNode
-from hil.framelog import FrameLog
+from canlayer.framelog import FrameLog
+from canlayer.timebase import TICK_NS
+from firmware.node import EcuNode
 from plant_emulator.node import PlantNode
 
-PERIOD_NS = 1_000_000
+PERIOD_NS = TICK_NS
 LOCKSTEP_GUARD_S = 2.0  # a lockstep ECU that stays silent this long is considered stopped
 SPIN_NS = 300_000  # sleep until this close to a deadline, then spin (time.sleep overshoots)
 

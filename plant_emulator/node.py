@@ -1,194 +1,185 @@
-"""Plant adapter: the emulated throttle body and the rest of the vehicle on the bus.
+"""Plant adapter: a target's emulated hardware and the rest of the vehicle, on the bus.
 
-Per tick ``k`` the plant (the bench's time master) samples its sensors at ``t = k ms`` and sends
-THROTTLE_DEMAND, ETB_SENSORS, every 10 ms PLANT_AUX and, in lockstep, BENCH_SYNC last. It then
-takes the ECU's ETB_ACTUATION (E2E-checked like every receiver) and integrates the interval
-``[k, k+1] ms``. Like an H-bridge driver with a communication watchdog it holds the last
-accepted command and switches the bridge off when no valid command arrived for 10 ms.
+:class:`PlantDefinition` is what a target's plant package declares (``plant_emulator/etb``):
+the DBC nodes the plant process plays (the throttle body itself and the vehicle around it), the
+message the generic frame faults act on, and how to build its *bench* (the model bound to the
+frames). :class:`PlantNode` runs it with the shared CAN layer:
 
-The plant also records the per-tick trace (true position, sensors, current, duty, the ECU's
-status) and writes every frame it sends or receives to the candump log.
+* transmit (``canlayer.com.ComTx``): every message of the played nodes, in tick order; in
+  lockstep also the bench's ``BENCH_SYNC``, last. Per tick ``k`` the bench samples its sensors
+  at ``t = k`` ms and gives each due message its raw values; the fault plan may drop, repeat
+  the counter of, or corrupt the sensor frame, or silence the plant;
+* receive (``canlayer.com.ComRx``): every message the played nodes receive, E2E-checked like any
+  receiver; only accepted frames reach the bench (the actuation) and the trace (the ECU's
+  state); the ECU's tick-end frame (``HilTickEnd``, the actuation) is what a lockstep plant
+  waits for;
+* ``integrate(k)``: the actuation's timeout is supervised (the H-bridge driver's communication
+  watchdog: no valid command for ``PLANT_RX_TIMEOUT_PERIODS`` cycles switches it off), the
+  trace row ``k`` is recorded and the model integrates ``[k, k+1]``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import can
 import numpy as np
 
-from firmware.common.e2e import E2E_OK, E2ERxState, e2e_check, e2e_reset
-from hil.faults import Fault
-from hil.frames import EtbFrames
-from plant_emulator.etb_model import EtbPlant, tps_counts_to_pct
+from canlayer.com import ComRx, ComTx, RxMessage, TxMessage
+from canlayer.dbc import BusSpec, DbcError
+from plant_emulator.faults import Fault, FaultPlan
 
-ACTUATION_TIMEOUT_TICKS = 10  # 10 periods of the 1 ms frame
-CORRUPT_BYTE, CORRUPT_MASK = 3, 0x08  # Tps1Raw bit 11: used by mistake it would jump 62 %
-
-TRACE_COLUMNS = (
-    "t_ms", "setpoint_pct", "pos_pct", "vel_pct_s", "tps1_raw", "tps2_raw", "tps1_pct",
-    "tps2_pct", "i_motor_a", "i_meas_a", "duty", "hbridge", "ecu_state", "ecu_ref_pct",
-    "i_ff_a", "i_fric_a", "stuck", "act_fresh",
-)
+BENCH_NODE = "BENCH"
+PLANT_RX_TIMEOUT_PERIODS = 10  # the ECU's command is stale after 10 of its cycles
 
 
-@dataclass
-class FaultPlan:
-    """Per-tick view of the plant-side faults."""
+class Bench(Protocol):
+    """A target's model bound to its frames (see ``plant_emulator/etb/bench.py``)."""
 
-    faults: list[Fault]
-    crc_left: int = 0
-    rep_left: int = 0
-    drop_until: int = -1
-    stopped_from: int | None = None
-    tps2_offset_pct: float | None = None  # set on the tick a tps2-offset fault starts
+    trace_columns: tuple[str, ...]
 
-    def start_tick(self, k: int) -> None:
-        self.tps2_offset_pct = None
-        for f in self.faults:
-            if f.at_ms != k:
-                continue
-            if f.kind == "crc-corrupt":
-                self.crc_left += f.count
-            elif f.kind == "counter-repeat":
-                self.rep_left += f.count
-            elif f.kind == "sensor-drop":
-                self.drop_until = max(self.drop_until, k + f.count)
-            elif f.kind == "plant-stop":
-                self.stopped_from = k
-            elif f.kind == "tps2-offset":
-                self.tps2_offset_pct = float(f.value or 0.0)
+    def apply_fault(self, fault: Fault, k: int) -> None: ...
+    def begin_tick(self, k: int) -> None: ...
+    def tx_values(self, message: str) -> Sequence[int]: ...
+    def on_rx(self, message: str, values: tuple[int, ...], k: int) -> None: ...
+    def integrate(self, k: int, command_timed_out: bool, row: dict[str, np.ndarray]) -> None: ...
+
+
+@dataclass(frozen=True)
+class PlantDefinition:
+    """Plant side of a target. ``make_bench(spec, setpoints, seed)`` builds its bench."""
+
+    target: str
+    nodes: tuple[str, ...]
+    dbc_files: tuple[str, ...]
+    make_bench: Callable[..., Any]
+    fault_kinds: Mapping[str, str | None]
+    fault_message: str
+    status_state: tuple[str, str]
+
+
+def _corrupt_position(spec: BusSpec, message: str) -> tuple[int, int]:
+    """(byte, mask) of the most significant bit of ``message``'s first payload signal."""
+    m = spec[message]
+    f = m.layout.fields[m.payload_indices[0]]
+    bit = f.shift + f.bits - 1
+    return bit // 8, 1 << (bit % 8)
 
 
 class PlantNode:
-    def __init__(self, frames: EtbFrames, plant: EtbPlant, setpoints_pct: np.ndarray,
-                 faults: list[Fault], lockstep: bool) -> None:
-        self.frames = frames
-        self.plant = plant
-        self.setpoints = np.asarray(setpoints_pct, dtype=np.float64)
-        self.n_ticks = len(self.setpoints)
+    def __init__(self, definition: PlantDefinition, spec: BusSpec, bench: Bench,
+                 setpoints: np.ndarray, faults: list[Fault], lockstep: bool) -> None:
+        self.definition = definition
+        self.bench = bench
+        self.n_ticks = len(setpoints)
         self.lockstep = lockstep
         self.plan = FaultPlan(list(faults))
-        f = frames
-        self._act_id = f.ETB_ACTUATION.frame_id
-        self._act_data_id = f.ETB_ACTUATION.data_id or 0
-        self._status_id = f.ETB_STATUS.frame_id
-        self._status2_id = f.ETB_STATUS2.frame_id
-        self._counters = {c.name: 0 for c in f}
-        self.act_e2e = E2ERxState()
-        self.duty_q15 = 0
-        self.enable = 0
-        self.last_act_tick = -10**9
-        self.act_fresh = False
+        played = definition.nodes + ((BENCH_NODE,) if lockstep else ())
+        txs = []
+        for m in spec.tx_order(played):
+            if m.cycle_ticks is None:
+                raise DbcError(f"{m.name}: a plant message without GenMsgCycleTime")
+            txs.append(TxMessage(m.layout, m.e2e, m.cycle_ticks, None, m.tick_end))
+        self.tx = ComTx(txs)
+        self._sync = next((t for t, m in zip(txs, spec.tx_order(played), strict=True)
+                           if BENCH_NODE in m.senders), None)
+        rx_specs = spec.received_by(definition.nodes)
+        self.rx = ComRx([RxMessage(m.layout, m.e2e,
+                                   (m.cycle_ticks or 0) * PLANT_RX_TIMEOUT_PERIODS)
+                         for m in rx_specs])
+        ends = [m for m in rx_specs if m.tick_end]
+        if len(ends) != 1:
+            raise DbcError(f"{definition.target}: the plant needs exactly one {'HilTickEnd'} "
+                           f"message from the ECU, found {[m.name for m in ends]}")
+        self.awaited = ends[0]
+        self._awaited_rx = self.rx[self.awaited.name]
+        self._fault_tx = self.tx[definition.fault_message]
+        self._corrupt = _corrupt_position(spec, definition.fault_message)
+        status_msg, status_sig = definition.status_state
+        self._status_name = status_msg
+        self._i_state = spec[status_msg].layout.index(status_sig)
         self.ecu_state = 0
-        self.ecu_ref_q8 = 0
-        self.i_ff_q10 = 0
-        self.i_fric_q10 = 0
+        self.command_fresh = False
         self.sent = 0
         self.received = 0
-        self._last_sensors = (0, 0, 0)
         n = self.n_ticks
-        self.trace = {c: np.zeros(n, dtype=np.float64) for c in TRACE_COLUMNS}
+        columns = ("t_ms", "ecu_state", "act_fresh") + tuple(bench.trace_columns)
+        self.trace = {c: np.zeros(n, dtype=np.float64) for c in columns}
         self.trace["t_ms"][:] = np.arange(n)
         self.ticks_done = 0
 
     # ------------------------------------------------------------------ transmit
-    def _encode(
-        self, name: str, values: tuple[int, ...], counter: int | None = None
-    ) -> can.Message:
-        codec = self.frames.by_name[name]
-        c = self._counters[name] if counter is None else counter
-        data = codec.encode_protected(values, c)
-        if counter is None:
-            self._counters[name] = (c + 1) & 0x0F
-        return can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False)
+    def _frame(self, m: TxMessage, k: int) -> bytearray | None:
+        """The data of message ``m`` in tick ``k``, with the fault plan applied (None: not sent)."""
+        if m is self._sync:
+            return self.tx.encode(m, (0, 0, k & 0xFFFF))
+        plan = self.plan
+        if plan.silent:
+            return None
+        values = self.bench.tx_values(m.layout.name)
+        if m is not self._fault_tx:
+            return self.tx.encode(m, values)
+        if k < plan.drop_until:
+            return None
+        if plan.repeat_left > 0:
+            plan.repeat_left -= 1
+            assert m.e2e is not None
+            return self.tx.encode(m, values, counter=(m.counter - 1) & m.e2e.counter_mask)
+        data = self.tx.encode(m, values)
+        if plan.crc_left > 0:
+            plan.crc_left -= 1
+            byte, mask = self._corrupt
+            data[byte] ^= mask
+        return data
 
     def tx_frames(self, k: int) -> list[can.Message]:
         plan = self.plan
         plan.start_tick(k)
-        if plan.tps2_offset_pct is not None:
-            self.plant.tps2_offset_pct = plan.tps2_offset_pct
-        sensors = self.plant.sample_sensors()
-        self._last_sensors = sensors
+        for f in plan.starting:
+            self.bench.apply_fault(f, k)
+        self.bench.begin_tick(k)
         out: list[can.Message] = []
-        silent = plan.stopped_from is not None
-        if not silent:
-            sp_raw = int(round(float(self.setpoints[k]) * 256))
-            out.append(self._encode("THROTTLE_DEMAND", (0, 0, min(max(sp_raw, 0), 25600))))
-            if k >= plan.drop_until:
-                out.append(self._sensor_frame(sensors))
-            if k % (self.frames.PLANT_AUX.cycle_time_ms or 10) == 0:
-                out.append(self._encode("PLANT_AUX", (0, 0, self.plant.vbat_q8_raw())))
-        if self.lockstep:
-            out.append(self._encode("BENCH_SYNC", (0, 0, k & 0xFFFF)))
+        for m in self.tx.messages:
+            if k % m.period:
+                continue
+            data = self._frame(m, k)
+            if data is not None:
+                out.append(can.Message(arbitration_id=m.layout.frame_id, data=data,
+                                       is_extended_id=False))
         self.sent += len(out)
         return out
 
-    def _sensor_frame(self, sensors: tuple[int, int, int]) -> can.Message:
-        plan = self.plan
-        if plan.rep_left > 0:
-            # Repeat the previous frame's counter: do not advance the counter.
-            plan.rep_left -= 1
-            prev = (self._counters["ETB_SENSORS"] - 1) & 0x0F
-            return self._encode("ETB_SENSORS", (0, 0, *sensors), counter=prev)
-        msg = self._encode("ETB_SENSORS", (0, 0, *sensors))
-        if plan.crc_left > 0:
-            plan.crc_left -= 1
-            msg.data[CORRUPT_BYTE] ^= CORRUPT_MASK
-        return msg
-
     # ------------------------------------------------------------------ receive
     def on_frame(self, msg: can.Message, k: int) -> bool:
-        """Take one received frame; returns True for an ETB_ACTUATION frame (accepted or not)."""
+        """Take one received frame; returns True for the ECU's tick-end frame (in lockstep the
+        plant integrates once it has it)."""
         self.received += 1
         fid = msg.arbitration_id
-        if fid == self._act_id:
-            data = bytes(msg.data)
-            if len(data) == 4 and e2e_check(self.act_e2e, data, self._act_data_id) == E2E_OK:
-                _, _, en, duty = self.frames.ETB_ACTUATION.decode_raw(data)
-                self.enable, self.duty_q15 = en, duty
-                self.last_act_tick = k
-                self.act_fresh = True
-            return True
-        if fid == self._status_id and len(msg.data) == 8:
-            _, _, st, _pos, ref, _duty = self.frames.ETB_STATUS.decode_raw(bytes(msg.data))
-            self.ecu_state, self.ecu_ref_q8 = st, ref
-        elif fid == self._status2_id and len(msg.data) == 8:
-            _, _, iff, ifr, _dtc = self.frames.ETB_STATUS2.decode_raw(bytes(msg.data))
-            self.i_ff_q10, self.i_fric_q10 = iff, ifr
-        return False
+        m = self.rx.receive(fid, bytes(msg.data), k, msg.is_extended_id, msg.is_remote_frame)
+        if m is not None:
+            self._accepted(m, k)
+        return fid == self.awaited.frame_id and not msg.is_extended_id
+
+    def _accepted(self, m: RxMessage, k: int) -> None:
+        values = m.values
+        assert values is not None
+        name = m.layout.name
+        if m is self._awaited_rx:
+            self.command_fresh = True
+        if name == self._status_name:
+            self.ecu_state = values[self._i_state]
+        self.bench.on_rx(name, values, k)
 
     # ------------------------------------------------------------------ physics
     def integrate(self, k: int) -> None:
-        if k - self.last_act_tick >= ACTUATION_TIMEOUT_TICKS:
-            if self.enable or self.duty_q15:
-                e2e_reset(self.act_e2e)
-            self.enable, self.duty_q15 = 0, 0
-        duty = self.duty_q15 / 32768.0
-        en = bool(self.enable)
-        p = self.plant
+        self.rx.supervise(k)
         tr = self.trace
-        tps1, tps2, i_q10 = self._last_sensors
-        # trace row k: state at t = k ms (start of the interval) and the command applied over it
-        tr["setpoint_pct"][k] = self.setpoints[k]
-        tr["pos_pct"][k] = p.pos_pct
-        tr["vel_pct_s"][k] = p.vel_pct_s
-        tr["tps1_raw"][k] = tps1
-        tr["tps2_raw"][k] = tps2
-        tr["tps1_pct"][k] = tps_counts_to_pct(tps1, 1)
-        tr["tps2_pct"][k] = tps_counts_to_pct(tps2, 2)
-        tr["i_motor_a"][k] = p.i_a
-        tr["i_meas_a"][k] = i_q10 / 1024.0
-        tr["duty"][k] = duty if en else 0.0
-        tr["hbridge"][k] = 1.0 if en else 0.0
         tr["ecu_state"][k] = self.ecu_state
-        tr["ecu_ref_pct"][k] = self.ecu_ref_q8 / 256.0
-        tr["i_ff_a"][k] = self.i_ff_q10 / 1024.0
-        tr["i_fric_a"][k] = self.i_fric_q10 / 1024.0
-        tr["stuck"][k] = 1.0 if p.stuck else 0.0
-        tr["act_fresh"][k] = 1.0 if self.act_fresh else 0.0
-        self.act_fresh = False
-        p.step_tick(duty, en)
+        tr["act_fresh"][k] = 1.0 if self.command_fresh else 0.0
+        self.command_fresh = False
+        self.bench.integrate(k, self._awaited_rx.timed_out, tr)
         self.ticks_done = k + 1
 
     def truncated_trace(self) -> dict[str, np.ndarray]:
@@ -196,10 +187,14 @@ class PlantNode:
         return {c: a[:n].copy() for c, a in self.trace.items()}
 
     def report(self) -> dict:
+        act = self._awaited_rx.e2e_state
         return {
             "ticks": self.ticks_done,
             "frames_sent": self.sent,
             "frames_received": self.received,
-            "actuation_rejected_crc": self.act_e2e.n_bad_crc,
-            "actuation_rejected_counter": self.act_e2e.n_repeated + self.act_e2e.n_skipped,
+            "command_rejected_crc": act.n_bad_crc,
+            "command_rejected_counter": act.n_repeated + act.n_skipped,
+            "rx_rejected_crc": self.rx.rejected_crc(),
+            "rx_rejected_counter": self.rx.rejected_counter(),
+            "rx_filtered": self.rx.filtered(),
         }

@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hil.runner import RunConfig, load_trace, run
+from hil.config import RunConfig
+from hil.results import load_trace
+from hil.runner import run
 
 
 def run_scenario(out: Path, **kw) -> tuple[dict, dict]:
@@ -14,7 +16,8 @@ def run_scenario(out: Path, **kw) -> tuple[dict, dict]:
     kw.setdefault("plot", False)
     if kw["transport"] == "virtual":
         kw.setdefault("channel", f"test-{out.name}")
-    cfg = RunConfig(out=str(out), **kw)
+    options = {k: kw.pop(k) for k in ("compensation",) if k in kw}  # target options
+    cfg = RunConfig(out=str(out), options=options, **kw)
     metrics = run(cfg)
     assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(metrics))
     return metrics, load_trace(out)

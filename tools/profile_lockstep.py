@@ -44,19 +44,22 @@ import can
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from firmware.ecu_node import EcuNode, make_ecu  # noqa: E402
-from hil.framelog import FrameLog  # noqa: E402
-from hil.frames import EtbFrames, FrameCodec  # noqa: E402
-from hil.profiles import make_profile  # noqa: E402
-from plant_emulator.etb_model import EtbPlant  # noqa: E402
+from canlayer.codec import FrameLayout  # noqa: E402
+from canlayer.dbc import BusSpec  # noqa: E402
+from canlayer.framelog import FrameLog  # noqa: E402
+from firmware.node import EcuNode, make_ecu  # noqa: E402
+from hil.targets import get_target  # noqa: E402
 from plant_emulator.node import PlantNode  # noqa: E402
 
+TARGET = get_target("etb")
 
-def build(frames: EtbFrames, profile: str, duration_s: float,
+
+def build(spec: BusSpec, profile: str, duration_s: float,
           seed: int = 0) -> tuple[EcuNode, PlantNode]:
-    setpoints = make_profile(profile, duration_s, seed)
-    ecu = make_ecu(frames)
-    plant = PlantNode(frames, EtbPlant(seed=seed), setpoints, [], lockstep=True)
+    setpoints = TARGET.make_profile(profile, duration_s, seed)
+    ecu = make_ecu(TARGET.ecu, spec)
+    bench = TARGET.plant.make_bench(spec, setpoints, seed)
+    plant = PlantNode(TARGET.plant, spec, bench, setpoints, [], lockstep=True)
     return ecu, plant
 
 
@@ -104,7 +107,7 @@ def _timed(fn: Callable[..., Any], acc: Acc, leaves: Acc) -> Callable[..., Any]:
     return wrapper
 
 
-def split_pass(frames: EtbFrames, profile: str, duration_s: float,
+def split_pass(frames: BusSpec, profile: str, duration_s: float,
                log: FrameLog | None) -> dict[str, dict[str, float]]:
     """Per-phase µs per tick. Codec and ``can.Message`` time is taken out of the phase it
     occurs in, so every category is exclusive; the ECU firmware tick is ``executive.tick()``."""
@@ -116,9 +119,9 @@ def split_pass(frames: EtbFrames, profile: str, duration_s: float,
     clock = time.perf_counter_ns
 
     # exclusive leaves: codec, Message construction, firmware tick, physics, frame log
-    orig_enc, orig_dec = FrameCodec.encode_protected, FrameCodec.decode_raw
-    setattr(FrameCodec, "encode_protected", _timed(orig_enc, acc["codec_encode"], leaves))  # noqa: B010
-    setattr(FrameCodec, "decode_raw", _timed(orig_dec, acc["codec_decode"], leaves))  # noqa: B010
+    orig_enc, orig_dec = FrameLayout.pack, FrameLayout.unpack
+    setattr(FrameLayout, "pack", _timed(orig_enc, acc["codec_encode"], leaves))  # noqa: B010
+    setattr(FrameLayout, "unpack", _timed(orig_dec, acc["codec_decode"], leaves))  # noqa: B010
     orig_msg = can.Message
     msg_acc = acc["can_message"]
 
@@ -131,8 +134,8 @@ def split_pass(frames: EtbFrames, profile: str, duration_s: float,
         leaves.ns += dt
         return m
 
-    can.Message = make_message  # type: ignore[misc,assignment]  # ecu_node/node use can.Message
-    ex, phys = ecu.executive, plant.plant
+    can.Message = make_message  # type: ignore[misc,assignment]  # the nodes use can.Message
+    ex, phys = ecu.executive, plant.bench.plant
     ex.tick = _timed(ex.tick, acc["ecu_firmware_tick"], leaves)  # type: ignore[method-assign]
     phys.step_tick = _timed(phys.step_tick, acc["plant_physics"], leaves)  # type: ignore[method-assign]
     if log is not None:
@@ -161,8 +164,8 @@ def split_pass(frames: EtbFrames, profile: str, duration_s: float,
         n = run_loop(ecu, plant, log)
         wall = clock() - t0
     finally:
-        FrameCodec.encode_protected = orig_enc  # type: ignore[method-assign]
-        FrameCodec.decode_raw = orig_dec  # type: ignore[method-assign]
+        FrameLayout.pack = orig_enc  # type: ignore[method-assign]
+        FrameLayout.unpack = orig_dec  # type: ignore[method-assign]
         can.Message = orig_msg  # type: ignore[misc]
     out = {k: {"us_per_tick": a.ns / n / 1e3, "calls_per_tick": a.calls / n}
            for k, a in acc.items()}
@@ -170,7 +173,7 @@ def split_pass(frames: EtbFrames, profile: str, duration_s: float,
     return out
 
 
-def clean_pass(frames: EtbFrames, profile: str, duration_s: float, repeat: int,
+def clean_pass(frames: BusSpec, profile: str, duration_s: float, repeat: int,
                framelog: bool) -> float:
     """Best-of-``repeat`` µs per tick of the uninstrumented loop."""
     best = float("inf")
@@ -187,7 +190,7 @@ def clean_pass(frames: EtbFrames, profile: str, duration_s: float, repeat: int,
     return best
 
 
-def profile_pass(frames: EtbFrames, profile: str, duration_s: float, top: int,
+def profile_pass(frames: BusSpec, profile: str, duration_s: float, top: int,
                  framelog: bool) -> tuple[str, str]:
     ecu, plant = build(frames, profile, duration_s)
     with tempfile.TemporaryDirectory() as tmp:
@@ -216,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--framelog", action="store_true", help="also write the candump log")
     args = ap.parse_args(argv)
 
-    frames = EtbFrames()
+    frames = TARGET.bus_spec()
     clean_us = clean_pass(frames, args.profile, args.duration, args.repeat, args.framelog)
     with tempfile.TemporaryDirectory() as tmp:
         log = FrameLog(Path(tmp) / "frames.log", "prof", True) if args.framelog else None

@@ -9,7 +9,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from hil.runner import RunConfig, run
+from hil.config import RunConfig
+from hil.runner import run
 
 GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "golden" / "etb_staircase_seed7.log"
 

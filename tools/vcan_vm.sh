@@ -4,7 +4,7 @@
 # Boots Debian's kernel over this host's own root filesystem in a small VM (virtme-ng, software
 # emulation: REFERENCE section 1 found KVM hangs at boot here), and inside it:
 #   1. modprobe vcan; ip link add dev vcan0 type vcan; ip link set up vcan0
-#   2. TEST_SOCKETCAN=1 pytest tests/test_transport.py      (the back-to-back tests on vcan0)
+#   2. TEST_SOCKETCAN=1 pytest tests/platform/test_transport.py      (the back-to-back tests on vcan0)
 #   3. hil run etb --transport socketcan (lockstep) with `candump -L vcan0` capturing the bus
 # and then, back on the host, checks that candump saw exactly the frames of the run's own
 # frames.log and that their payloads equal those of the same scenario on the unix transport.
@@ -46,7 +46,7 @@ export HIL_CAN_DIR=\$(mktemp -d /dev/shm/hilcan.XXXXXX)
 export MPLCONFIGDIR="$work/mpl"
 # the 9p-shared /tmp cannot keep unlinked temporary files open (pytest capture needs that)
 export TMPDIR=\$HIL_CAN_DIR
-TEST_SOCKETCAN=1 "$py" -m pytest -q -p no:cacheprovider --basetemp=\$HIL_CAN_DIR/pt tests/test_transport.py \
+TEST_SOCKETCAN=1 "$py" -m pytest -q -p no:cacheprovider --basetemp=\$HIL_CAN_DIR/pt tests/platform/test_transport.py \
   >"$work/pytest.out" 2>&1
 echo \$? >"$work/pytest.rc"
 candump -L vcan0 >"$work/candump.log" 2>&1 &
@@ -67,7 +67,7 @@ if [ ! -f "$work/booted" ]; then
 fi
 
 fail=0
-echo "--- TEST_SOCKETCAN=1 pytest tests/test_transport.py (in the VM, on vcan0)"
+echo "--- TEST_SOCKETCAN=1 pytest tests/platform/test_transport.py (in the VM, on vcan0)"
 tail -n 3 "$work/pytest.out"
 [ "$(cat "$work/pytest.rc" 2>/dev/null)" = 0 ] || fail=1
 echo "--- hil run etb --transport socketcan --channel vcan0 (lockstep, in the VM)"

@@ -5,6 +5,7 @@ latches it until the ECU is reset, and the first occurrence is recorded with the
 on, a reason code and one freeze value (the measurement that tripped it, in its own format), so
 the report can say *why* without a float in the tick.
 """
+# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
 
 from __future__ import annotations
 

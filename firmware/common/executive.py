@@ -1,23 +1,29 @@
 """Firmware executive: fixed-order periodic tasks, tick counter, software watchdog.
 
-``Executive.tick()`` is the 1 ms timer interrupt of a real ECU. It runs the base task every tick,
-then the 10 ms task and the 100 ms task when due, always in that order, and counts ticks in an
-integer. It never reads a clock: the adapter around it decides when a tick happens (a lockstep
-sync frame or a wall-clock deadline), which is why a lockstep run repeats bit for bit.
+``Executive.tick()`` is the 1 ms timer interrupt of a real ECU. It runs the base task every
+tick, then the 10 ms task and the 100 ms task when due, the watchdog check, and last COM
+transmit (the frames due in this tick, packed from the application's RAM outputs), always in
+that order, and counts ticks in an integer. It never reads a clock: the adapter around it
+decides when a tick happens (a lockstep sync frame or a wall-clock deadline), which is why a
+lockstep run repeats bit for bit.
 
-No exception escapes a tick: a task that raises puts the application into its safe state
-(``app.fail_safe``) and records the failure. A software watchdog expects the base task to kick it
-every tick (the application kicks only at the end of a completed 1 ms task); if the kicks stop
-for ``wdg_timeout_ticks`` the application is forced into its safe state as a real window
-watchdog would reset the MCU into limp-home.
+No exception escapes a tick: a task (COM transmit included) that raises puts the application
+into its safe state (``app.fail_safe``) and records the failure. A software watchdog expects
+the base task to kick it every tick (the application kicks only at the end of a completed 1 ms
+task); if the kicks stop for ``wdg_timeout_ticks`` the application is forced into its safe
+state as a real window watchdog would reset the MCU into limp-home.
 """
+# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol
 
-TASK_10MS_DIV = 10
-TASK_100MS_DIV = 100
+from canlayer.timebase import TICK_HZ
+
+TASK_10MS_DIV = TICK_HZ // 100  # ticks per 10 ms
+TASK_100MS_DIV = TICK_HZ // 10  # ticks per 100 ms
 
 
 class App(Protocol):
@@ -32,8 +38,10 @@ FAIL_WATCHDOG = 2
 
 
 class Executive:
-    def __init__(self, app: App, wdg_timeout_ticks: int = 5) -> None:
+    def __init__(self, app: App, wdg_timeout_ticks: int = 5,
+                 com_tx: Callable[[int], None] | None = None) -> None:
         self.app = app
+        self.com_tx = com_tx
         self.tick_count = 0
         self.wdg_timeout_ticks = wdg_timeout_ticks
         self.wdg_counter = wdg_timeout_ticks
@@ -64,6 +72,8 @@ class Executive:
             self.wdg_trips += 1
             self.wdg_counter = self.wdg_timeout_ticks
             self._safe(t, FAIL_WATCHDOG)
+        if self.com_tx is not None:  # last: the frames carry this tick's final outputs
+            self._run(self.com_tx, t)
         self.tick_count = t + 1
 
     def _run(self, task, t: int) -> None:  # type: ignore[no-untyped-def]

@@ -4,51 +4,43 @@ Base task (1 ms), in this order (rusEFI's closed-loop pipeline: setpoint -> obse
 open loop -> closed loop -> output, each step able to say "no valid value", which leads to the
 safe output):
 
-1. COM receive: E2E-checked frames into mailboxes, timeouts.
+1. COM receive: E2E-checked frames into their messages' values, timeouts.
 2. Sensors: both TPS to position, range and plausibility checks.
 3. State machine INIT -> RUN -> LIMP (LIMP latches until reset: H-bridge off, duty 0, the
    return spring takes the plate to limp-home).
 4. In RUN: reference shaper, velocity estimates, feed-forwards (spring + preload, J*a + B*v,
    friction), PID with anti-windup, current PI with battery compensation -> duty.
 
-All RAM outputs (``duty_q15``, ``hbridge_enable``, status values) are plain integers the COM
-transmit side reads after the tick.
+The RAM outputs (``duty_q15``, ``hbridge_enable``, the status values) are the variables the
+signal map (``firmware/etb/signals.py``) binds to the transmitted signals; COM transmit reads
+them after the tasks.
 """
+# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-
-from firmware.common.blocks.control import (
+from canlayer.com import ComRx
+from firmware.common.blocks.feedforward import inertia_ff
+from firmware.common.blocks.friction import friction_comp
+from firmware.common.blocks.pid import PidState, pid_step
+from firmware.common.blocks.shaper import ShaperState, shaper_reset, shaper_step
+from firmware.common.blocks.velocity import VelocityState, velocity_step
+from firmware.common.dtc import DtcMemory
+from firmware.common.executive import FAIL_WATCHDOG
+from firmware.common.fixedpoint import sat
+from firmware.common.states import STATE_INIT, STATE_LIMP, STATE_RUN
+from firmware.etb.blocks import (
     DS_IMPLAUSIBLE,
     DS_RANGE1,
     DS_RANGE2,
     CurrentPiState,
     DualSensorState,
-    PidState,
-    ShaperState,
-    VelocityState,
     current_pi_reset,
     current_pi_step,
     dual_sensor_step,
-    friction_comp,
-    inertia_ff,
-    pid_step,
-    shaper_reset,
-    shaper_step,
     spring_ff,
-    velocity_step,
 )
-from firmware.common.com import ComRx, RxMailbox
-from firmware.common.dtc import DtcMemory
-from firmware.common.executive import FAIL_WATCHDOG
-from firmware.common.fixedpoint import sat
 from firmware.etb.calibration import EtbCal
-
-STATE_INIT = 0
-STATE_RUN = 1
-STATE_LIMP = 2
-STATE_NAMES = {STATE_INIT: "INIT", STATE_RUN: "RUN", STATE_LIMP: "LIMP"}
 
 # DTC bits of the DtcMask signal. (name, what tripped it, unit of the freeze value)
 DTC_TPS1_RANGE = 0
@@ -67,10 +59,11 @@ DTC_INFO: dict[int, tuple[str, str, str]] = {
         "TPS1 and TPS2 disagree by more than tps_plaus_pct for longer than tps_plaus_ms",
         "pct_q8 (TPS1 - TPS2)",
     ),
-    DTC_SENSOR_TIMEOUT: ("SENSOR_TIMEOUT", "no valid ETB_SENSORS frame for rx_timeout_ms", "ms"),
+    DTC_SENSOR_TIMEOUT: ("SENSOR_TIMEOUT", "no valid ETB_SENSORS frame for rx_timeout_periods",
+                         "ms"),
     DTC_DEMAND_TIMEOUT: (
-        "DEMAND_TIMEOUT", "no valid THROTTLE_DEMAND frame for rx_timeout_ms", "ms"),
-    DTC_AUX_TIMEOUT: ("AUX_TIMEOUT", "no valid PLANT_AUX frame for 10 periods", "ms"),
+        "DEMAND_TIMEOUT", "no valid THROTTLE_DEMAND frame for rx_timeout_periods", "ms"),
+    DTC_AUX_TIMEOUT: ("AUX_TIMEOUT", "no valid PLANT_AUX frame for rx_timeout_periods", "ms"),
     DTC_WATCHDOG: ("WATCHDOG", "base task did not complete (software watchdog)", "-"),
     DTC_INTERNAL: ("INTERNAL_ERROR", "a task raised; safe state forced", "-"),
 }
@@ -79,40 +72,25 @@ DTC_INFO: dict[int, tuple[str, str, str]] = {
 # 14 V, like rusEFI without a battery reading; it still keeps the ECU from engaging.
 LIMP_DTC_MASK = 0xFFFF & ~(1 << DTC_AUX_TIMEOUT)
 
-# Received messages (DBC names) and the signals the application reads from them.
-RX_SENSORS = "ETB_SENSORS"
-RX_DEMAND = "THROTTLE_DEMAND"
-RX_AUX = "PLANT_AUX"
 VBAT_DEFAULT_Q8 = 14 * 256  # used until the first PLANT_AUX frame (rusEFI's nominal 14 V)
+DEMAND_MAX_Q8 = 100 * 256  # 100 % of travel
 
 
 class EtbApp:
-    """The ETB application.
+    """The ETB application, built on the node's COM receive (``com_rx``)."""
 
-    ``rx_layout`` maps each received message name to ``(frame_id, data_id, cycle_ms,
-    signal_names)``, taken from the DBC by the adapter so the firmware has no copy of it.
-    """
-
-    def __init__(
-        self, cal: EtbCal, rx_layout: Mapping[str, tuple[int, int, int, Sequence[str]]]
-    ) -> None:
+    def __init__(self, cal: EtbCal, com_rx: ComRx) -> None:
         self.cal = cal
-        self.exec_kick = lambda: None  # set by the executive wiring (see make_ecu)
-        boxes = []
-        for name in (RX_SENSORS, RX_DEMAND, RX_AUX):
-            frame_id, data_id, cycle_ms, _ = rx_layout[name]
-            timeout = cal.rx_timeout_ticks if cycle_ms <= 1 else 10 * cycle_ms
-            boxes.append(RxMailbox(frame_id, data_id, timeout))
-        self.com = ComRx(boxes)
-        self._box_sensors = self.com.boxes[rx_layout[RX_SENSORS][0]]
-        self._box_demand = self.com.boxes[rx_layout[RX_DEMAND][0]]
-        self._box_aux = self.com.boxes[rx_layout[RX_AUX][0]]
-        sig = {name: tuple(lay[3]) for name, lay in rx_layout.items()}
-        self._i_tps1 = sig[RX_SENSORS].index("Tps1Raw")
-        self._i_tps2 = sig[RX_SENSORS].index("Tps2Raw")
-        self._i_cur = sig[RX_SENSORS].index("MotorCurrent")
-        self._i_dem = sig[RX_DEMAND].index("DemandPct")
-        self._i_vbat = sig[RX_AUX].index("BatteryVoltage")
+        self.com = com_rx
+        self.exec_kick = lambda: None  # set by the executive wiring (firmware.node)
+        self._sensors = com_rx["ETB_SENSORS"]
+        self._demand = com_rx["THROTTLE_DEMAND"]
+        self._aux = com_rx["PLANT_AUX"]
+        self._i_tps1 = self._sensors.slot("tps1_adc_raw")
+        self._i_tps2 = self._sensors.slot("tps2_adc_raw")
+        self._i_cur = self._sensors.slot("i_motor_a_q10")
+        self._i_dem = self._demand.slot("demand_pct_q8")
+        self._i_vbat = self._aux.slot("vbat_v_q8")
         self.dtc = DtcMemory()
         # block states
         self.s_tps = DualSensorState()
@@ -123,29 +101,28 @@ class EtbApp:
         self.s_cur = CurrentPiState()
         self.sat_dir = 0
         self.valid_ticks = 0
-        # RAM outputs / measurements (read by COM TX and the report)
-        self.state = STATE_INIT
+        # RAM outputs / measurements (transmitted through the signal map, and reported)
+        self.ecu_state = STATE_INIT
         self.limp_tick = -1
-        self.pos_q8 = 0
-        self.pos1_q8 = 0
-        self.pos2_q8 = 0
-        self.demand_q8 = 0
-        self.ref_q8 = 0
-        self.i_meas_q10 = 0
-        self.vbat_q8 = VBAT_DEFAULT_Q8
-        self.i_cmd_q10 = 0
-        self.i_ff_q10 = 0
-        self.i_fric_q10 = 0
+        self.pos_pct_q8 = 0
+        self.pos1_pct_q8 = 0
+        self.pos2_pct_q8 = 0
+        self.demand_pct_q8 = 0
+        self.ref_pct_q8 = 0
+        self.i_meas_a_q10 = 0
+        self.vbat_v_q8 = VBAT_DEFAULT_Q8
+        self.i_cmd_a_q10 = 0
+        self.i_ff_a_q10 = 0
+        self.i_fric_a_q10 = 0
         self.duty_q15 = 0
         self.hbridge_enable = 0
 
     # ------------------------------------------------------------------ tasks
     def task_1ms(self, tick: int) -> None:
-        com = self.com
-        com.process(tick)
+        self.com.process(tick)
         inputs_ok = self._supervise_rx(tick)
         sensors_ok = inputs_ok and self._read_sensors(tick)
-        if self.state == STATE_INIT:
+        if self.ecu_state == STATE_INIT:
             if self.dtc.mask & LIMP_DTC_MASK:
                 # A fault found before the first engagement is a fault: show LIMP, not INIT.
                 self._enter_limp(tick)
@@ -153,10 +130,10 @@ class EtbApp:
                 self.valid_ticks = self.valid_ticks + 1 if sensors_ok else 0
                 if self.valid_ticks >= self.cal.init_valid_ticks and self.dtc.mask == 0:
                     self._engage()
-                    self.state = STATE_RUN
-        elif self.state == STATE_RUN and not sensors_ok:
+                    self.ecu_state = STATE_RUN
+        elif self.ecu_state == STATE_RUN and not sensors_ok:
             self._enter_limp(tick)
-        if self.state == STATE_RUN:
+        if self.ecu_state == STATE_RUN:
             self._control()
         else:
             self._outputs_off()
@@ -164,11 +141,11 @@ class EtbApp:
 
     def task_10ms(self, tick: int) -> None:
         # Battery voltage is a 10 ms measurement; a stale one falls back to nominal.
-        box = self._box_aux
-        if box.values is not None and not box.timed_out:
-            self.vbat_q8 = box.values[self._i_vbat]
+        aux = self._aux
+        if aux.values is not None and not aux.timed_out:
+            self.vbat_v_q8 = aux.values[self._i_vbat]
         else:
-            self.vbat_q8 = VBAT_DEFAULT_Q8
+            self.vbat_v_q8 = VBAT_DEFAULT_Q8
 
     def task_100ms(self, tick: int) -> None:
         return None
@@ -178,30 +155,47 @@ class EtbApp:
         self._enter_limp(tick)
         self._outputs_off()
 
+    # ------------------------------------------------------------------ diagnostics (TX)
+    @property
+    def dtc_mask(self) -> int:
+        return self.dtc.mask
+
+    @property
+    def n_rx_bad_crc(self) -> int:
+        return self.com.rejected_crc()
+
+    @property
+    def n_rx_bad_counter(self) -> int:
+        return self.com.rejected_counter()
+
+    @property
+    def n_rx_timeouts(self) -> int:
+        return self.com.timeouts()
+
     # ------------------------------------------------------------------ pieces
     def _supervise_rx(self, tick: int) -> bool:
         ok = True
-        for box, bit in ((self._box_sensors, DTC_SENSOR_TIMEOUT),
-                         (self._box_demand, DTC_DEMAND_TIMEOUT)):
+        for box, bit in ((self._sensors, DTC_SENSOR_TIMEOUT),
+                         (self._demand, DTC_DEMAND_TIMEOUT)):
             if box.timed_out:
                 ok = False
                 if box.last_ok_tick >= 0:  # a timeout, not the start-up wait for a first frame
                     self.dtc.set(bit, tick, tick - box.last_ok_tick)
-        if self._box_aux.timed_out and self._box_aux.last_ok_tick >= 0:
-            self.dtc.set(DTC_AUX_TIMEOUT, tick, tick - self._box_aux.last_ok_tick)
+        if self._aux.timed_out and self._aux.last_ok_tick >= 0:
+            self.dtc.set(DTC_AUX_TIMEOUT, tick, tick - self._aux.last_ok_tick)
         return ok
 
     def _read_sensors(self, tick: int) -> bool:
-        v = self._box_sensors.values
-        d = self._box_demand.values
+        v = self._sensors.values
+        d = self._demand.values
         if v is None or d is None:
             return False
         c1 = v[self._i_tps1]
         c2 = v[self._i_tps2]
         pos, p1, p2, flags = dual_sensor_step(self.cal.tps, self.s_tps, c1, c2)
-        self.pos_q8, self.pos1_q8, self.pos2_q8 = pos, p1, p2
-        self.i_meas_q10 = v[self._i_cur]
-        self.demand_q8 = sat(d[self._i_dem], 0, 100 * 256)
+        self.pos_pct_q8, self.pos1_pct_q8, self.pos2_pct_q8 = pos, p1, p2
+        self.i_meas_a_q10 = v[self._i_cur]
+        self.demand_pct_q8 = sat(d[self._i_dem], 0, DEMAND_MAX_Q8)
         if flags & DS_RANGE1:
             self.dtc.set(DTC_TPS1_RANGE, tick, c1)
         if flags & DS_RANGE2:
@@ -212,30 +206,30 @@ class EtbApp:
 
     def _engage(self) -> None:
         """Bumpless start: reference at the measured position, integrators empty."""
-        shaper_reset(self.s_shaper, self.pos_q8)
+        shaper_reset(self.s_shaper, self.pos_pct_q8)
         self.s_pid.int_q26 = 0
         current_pi_reset(self.s_cur)
         self.sat_dir = 0
 
     def _enter_limp(self, tick: int) -> None:
-        if self.state != STATE_LIMP:
-            self.state = STATE_LIMP
+        if self.ecu_state != STATE_LIMP:
+            self.ecu_state = STATE_LIMP
             self.limp_tick = tick
 
     def _outputs_off(self) -> None:
         self.duty_q15 = 0
         self.hbridge_enable = 0
-        self.i_cmd_q10 = 0
-        self.ref_q8 = self.pos_q8
+        self.i_cmd_a_q10 = 0
+        self.ref_pct_q8 = self.pos_pct_q8
         # keep the velocity estimates warm so a restart is bumpless
-        velocity_step(self.cal.vel_d, self.s_vel_d, self.pos_q8)
-        velocity_step(self.cal.vel_fric, self.s_vel_f, self.pos_q8)
+        velocity_step(self.cal.vel_d, self.s_vel_d, self.pos_pct_q8)
+        velocity_step(self.cal.vel_fric, self.s_vel_f, self.pos_pct_q8)
 
     def _control(self) -> None:
         cal = self.cal
-        pos = self.pos_q8
-        r, v_ref, a_ref = shaper_step(cal.shaper, self.s_shaper, self.demand_q8)
-        self.ref_q8 = r
+        pos = self.pos_pct_q8
+        r, v_ref, a_ref = shaper_step(cal.shaper, self.s_shaper, self.demand_pct_q8)
+        self.ref_pct_q8 = r
         v_d = velocity_step(cal.vel_d, self.s_vel_d, pos)
         v_f = velocity_step(cal.vel_fric, self.s_vel_f, pos)
         e = r - pos
@@ -248,15 +242,11 @@ class EtbApp:
         i_raw = i_pid + i_ff + i_fric
         i_cmd = sat(i_raw, -lim, lim)
         duty, duty_sat = current_pi_step(
-            cal.current, self.s_cur, i_cmd, self.i_meas_q10, v_ref, self.vbat_q8
+            cal.current, self.s_cur, i_cmd, self.i_meas_a_q10, v_ref, self.vbat_v_q8
         )
         self.sat_dir = duty_sat if duty_sat else (1 if i_raw > lim else -1 if i_raw < -lim else 0)
-        self.i_ff_q10 = i_ff
-        self.i_fric_q10 = i_fric
-        self.i_cmd_q10 = i_cmd
+        self.i_ff_a_q10 = i_ff
+        self.i_fric_a_q10 = i_fric
+        self.i_cmd_a_q10 = i_cmd
         self.duty_q15 = duty
         self.hbridge_enable = 1
-
-    # ------------------------------------------------------------------ reporting
-    def rejected_total(self) -> int:
-        return self.com.rejected_crc() + self.com.rejected_counter()

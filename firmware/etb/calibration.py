@@ -25,20 +25,16 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from firmware.common.blocks.control import (
-    TICK_HZ,
-    CurrentPiParams,
-    DualSensorParams,
-    FrictionParams,
-    InertiaFfParams,
-    PidParams,
-    ShaperParams,
-    SpringFfParams,
-    VelocityParams,
-)
+from canlayer.timebase import TICK_HZ, TICK_S
+from firmware.common.blocks.feedforward import InertiaFfParams
 from firmware.common.blocks.filters import ALPHA_EXACT_MIN_Q15
+from firmware.common.blocks.friction import FrictionParams
+from firmware.common.blocks.pid import PidParams
+from firmware.common.blocks.shaper import ShaperParams
+from firmware.common.blocks.velocity import VelocityParams
+from firmware.etb.blocks import CurrentPiParams, DualSensorParams, SpringFfParams
 
-T_S = 1.0 / TICK_HZ
+T_S = TICK_S
 
 
 @dataclass(frozen=True)
@@ -102,7 +98,8 @@ PARAMS: tuple[Param, ...] = (
     Param("tps_plaus_pct", "%", 5.0, 0.5, 50.0, "TPS1/TPS2 disagreement limit (rusEFI: 5 %)"),
     Param("tps_plaus_ms", "ms", 20.0, 1.0, 1000.0, "disagreement debounce time"),
     # supervision
-    Param("rx_timeout_ms", "ms", 10.0, 2.0, 100.0, "timeout of the 1 ms frames (10 periods)"),
+    Param("rx_timeout_periods", "-", 10.0, 2.0, 100.0,
+          "cycle times without a valid frame before a received message times out (opendbc: 10)"),
     Param("init_valid_ms", "ms", 20.0, 1.0, 1000.0, "valid inputs needed to leave INIT"),
 )
 
@@ -185,7 +182,7 @@ class EtbCal:
     friction: FrictionParams
     tps: DualSensorParams
     i_limit_q10: int
-    rx_timeout_ticks: int
+    rx_timeout_periods: int
     init_valid_ticks: int
 
 
@@ -280,6 +277,6 @@ def build_calibration(overrides: Mapping[str, float] | None = None) -> EtbCal:
         friction=friction,
         tps=tps,
         i_limit_q10=i_lim,
-        rx_timeout_ticks=q(v["rx_timeout_ms"], 0),
+        rx_timeout_periods=q(v["rx_timeout_periods"], 0),
         init_valid_ticks=q(v["init_valid_ms"], 0),
     )

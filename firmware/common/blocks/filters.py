@@ -5,6 +5,7 @@ Euler discretisation of ``tau * y' + y = x``. The state keeps ``FILT_EXTRA_BITS`
 bits than the signal so that small inputs are not lost to rounding (a plain Q15 IIR stalls as soon
 as ``alpha * (x - y) < 1/2 LSB``, the classic fixed-point dead zone).
 """
+# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
 
 from __future__ import annotations
 

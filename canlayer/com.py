@@ -1,0 +1,278 @@
+"""COM: generic receive supervision and transmit scheduling, configured from the DBC.
+
+Receive (:class:`ComRx`), as an ECU's CAN controller and COM stack do it:
+
+1. ``push`` is the receive interrupt: the acceptance filter drops what the controller would
+   (ids not in the RX set, 29-bit ids, remote and error frames, a length other than the DBC's),
+   counting each kind; the rest is queued in a bounded FIFO (the oldest frame is dropped and an
+   overrun counted when it is full).
+2. ``process(tick)`` runs at the start of the base task: every queued frame, in arrival order, is
+   E2E-checked (``canlayer.e2e``) and only then unpacked into its message's ``values``; a
+   rejected frame never reaches the application. ``receive`` does the same for one frame at once
+   (the plant side, which must know at once whether the lockstep actuation arrived).
+3. ``supervise(tick)``: a cyclic message whose last accepted frame is ``timeout_ticks`` or more
+   old is timed out (its values are stale); its E2E state is reset so that the sender can resume
+   with any counter.
+
+Transmit (:class:`ComTx`): the messages a node sends, in tick order (DBC order, the tick-end frame
+last), each due when ``tick % cycle_ticks == 0``. A message's values come from its *binding*, a
+callable returning the raw values in signal order; :class:`AttrBinding` reads named variables
+of an object and saturates each to the signal's DBC ``[min|max]`` (this is where the firmware's
+signal map is used). The E2E fields are then filled by ``protect``.
+
+Integer-only: this module runs inside the ECU tick.
+"""
+# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Sequence
+
+from canlayer.codec import FrameLayout
+from canlayer.e2e import (
+    E2E_BAD_CRC,
+    E2E_OK,
+    E2eLayout,
+    E2ERxState,
+    e2e_check,
+    e2e_reset,
+    protect,
+)
+
+RX_FIFO_DEPTH = 64  # frames; a deeper backlog than this means the tick is starved anyway
+
+
+class RxMessage:
+    """Supervision state and last accepted values of one received message.
+
+    ``slots`` maps a firmware variable name to its position in ``values`` (from the signal map,
+    offline); ``timeout_ticks`` 0 means not supervised (an event message).
+    """
+
+    __slots__ = ("layout", "e2e", "e2e_state", "timeout_ticks", "slots", "values",
+                 "last_ok_tick", "timed_out", "timeouts", "fresh", "n_unprotected")
+
+    def __init__(self, layout: FrameLayout, e2e: E2eLayout | None, timeout_ticks: int,
+                 slots: dict[str, int] | None = None) -> None:
+        self.layout = layout
+        self.e2e = e2e
+        self.e2e_state = E2ERxState()
+        self.timeout_ticks = timeout_ticks
+        self.slots = dict(slots or {})
+        self.values: tuple[int, ...] | None = None
+        self.last_ok_tick = -1
+        self.timed_out = True
+        self.timeouts = 0
+        self.fresh = False  # an accepted frame arrived in this tick
+        self.n_unprotected = 0
+
+    def slot(self, var: str) -> int:
+        """Position of the firmware variable ``var`` in ``values`` (offline lookup)."""
+        if var in self.slots:
+            return self.slots[var]
+        return self.layout.index(var)
+
+    def __repr__(self) -> str:
+        return f"RxMessage({self.layout.name}, timeout={self.timeout_ticks})"
+
+
+class ComRx:
+    """Acceptance filter, RX FIFO, E2E checks and timeouts of one node (see module docstring)."""
+
+    def __init__(self, messages: Sequence[RxMessage], fifo_depth: int = RX_FIFO_DEPTH) -> None:
+        self.by_id = {m.layout.frame_id: m for m in messages}
+        self.by_name = {m.layout.name: m for m in messages}
+        self.fifo: deque[tuple[RxMessage, bytes]] = deque()
+        self.fifo_depth = fifo_depth
+        self.fifo_overruns = 0
+        self.filtered_id = 0  # not in the RX set: a controller's acceptance filter drops these
+        self.filtered_format = 0  # 29-bit id, remote or error frame
+        self.filtered_length = 0  # DLC differs from the DBC's
+
+    def __getitem__(self, name: str) -> RxMessage:
+        return self.by_name[name]
+
+    def _accept(self, frame_id: int, data: bytes, extended: bool, remote: bool) -> RxMessage | None:
+        """The acceptance filter: the message to deliver ``data`` to, or None (counted)."""
+        if extended or remote:
+            self.filtered_format += 1
+            return None
+        m = self.by_id.get(frame_id)
+        if m is None:
+            self.filtered_id += 1
+            return None
+        if len(data) != m.layout.length:
+            self.filtered_length += 1
+            return None
+        return m
+
+    def push(self, frame_id: int, data: bytes, extended: bool = False,
+             remote: bool = False) -> None:
+        """Receive interrupt: filter and queue one frame for the next ``process``."""
+        m = self._accept(frame_id, data, extended, remote)
+        if m is None:
+            return
+        fifo = self.fifo
+        if len(fifo) >= self.fifo_depth:
+            fifo.popleft()
+            self.fifo_overruns += 1
+        fifo.append((m, data))
+
+    def _check(self, m: RxMessage, data: bytes, tick: int) -> bool:
+        e2e = m.e2e
+        if e2e is not None and e2e_check(m.e2e_state, data, e2e) != E2E_OK:
+            return False
+        if e2e is None:
+            m.n_unprotected += 1
+        m.values = m.layout.unpack(data)
+        m.last_ok_tick = tick
+        m.timed_out = False
+        m.fresh = True
+        return True
+
+    def process(self, tick: int) -> None:
+        """Start of the base task: check and deliver every queued frame, then the timeouts."""
+        for m in self.by_id.values():
+            m.fresh = False
+        fifo = self.fifo
+        while fifo:
+            m, data = fifo.popleft()
+            self._check(m, data, tick)
+        self.supervise(tick)
+
+    def receive(self, frame_id: int, data: bytes, tick: int, extended: bool = False,
+                remote: bool = False) -> RxMessage | None:
+        """Filter, check and deliver one frame now; returns its message if it was accepted."""
+        m = self._accept(frame_id, data, extended, remote)
+        if m is None or not self._check(m, data, tick):
+            return None
+        return m
+
+    def supervise(self, tick: int) -> None:
+        for m in self.by_id.values():
+            if (m.timeout_ticks and not m.timed_out
+                    and tick - m.last_ok_tick >= m.timeout_ticks):
+                m.timed_out = True
+                m.timeouts += 1
+                e2e_reset(m.e2e_state)
+
+    # ------------------------------------------------------------------ diagnostics
+    def rejected_crc(self) -> int:
+        n = 0
+        for m in self.by_id.values():
+            n += m.e2e_state.n_bad_crc
+        return n
+
+    def rejected_counter(self) -> int:
+        n = 0
+        for m in self.by_id.values():
+            n += m.e2e_state.n_repeated + m.e2e_state.n_skipped
+        return n
+
+    def timeouts(self) -> int:
+        n = 0
+        for m in self.by_id.values():
+            n += m.timeouts
+        return n
+
+    def filtered(self) -> int:
+        return self.filtered_id + self.filtered_format + self.filtered_length
+
+
+Binding = Callable[[], Sequence[int]]
+
+
+class AttrBinding:
+    """TX values read from named integer variables of ``source``, saturated to the DBC range.
+
+    ``entries`` holds ``(index, variable, lo_raw, hi_raw)`` per bound signal (built offline from
+    a signal map); the E2E positions stay 0 for ``protect`` to fill. ``saturations`` counts the
+    values that had to be clamped (a sender whose variable left the signal's range).
+    """
+
+    __slots__ = ("source", "entries", "n_values", "saturations")
+
+    def __init__(self, source: object, entries: Sequence[tuple[int, str, int, int]],
+                 n_values: int) -> None:
+        self.source = source
+        self.entries = tuple(entries)
+        self.n_values = n_values
+        self.saturations = 0
+
+    def __call__(self) -> list[int]:
+        out = [0] * self.n_values
+        src = self.source
+        for i, var, lo, hi in self.entries:
+            v = getattr(src, var)
+            if v < lo:
+                v = lo
+                self.saturations += 1
+            elif v > hi:
+                v = hi
+                self.saturations += 1
+            out[i] = v
+        return out
+
+
+class TxMessage:
+    """One transmitted message: its schedule (``period`` ticks), alive counter and binding."""
+
+    __slots__ = ("layout", "e2e", "period", "counter", "sent", "binding", "tick_end")
+
+    def __init__(self, layout: FrameLayout, e2e: E2eLayout | None, period: int,
+                 binding: Binding | None = None, tick_end: bool = False) -> None:
+        self.layout = layout
+        self.e2e = e2e
+        self.period = period
+        self.counter = 0
+        self.sent = 0
+        self.binding = binding
+        self.tick_end = tick_end
+
+    def __repr__(self) -> str:
+        return f"TxMessage({self.layout.name}, every {self.period} ticks)"
+
+
+class ComTx:
+    """Cyclic transmission of one node's messages, in the order given (tick-end last)."""
+
+    def __init__(self, messages: Sequence[TxMessage]) -> None:
+        self.messages = tuple(messages)
+        self.by_name = {m.layout.name: m for m in self.messages}
+        self.out: list[tuple[int, bytearray]] = []  # the frames of the last ``run``
+
+    def __getitem__(self, name: str) -> TxMessage:
+        return self.by_name[name]
+
+    def encode(self, m: TxMessage, values: Sequence[int], counter: int = -1) -> bytearray:
+        """Pack and protect one frame. ``counter`` -1 uses and advances the message's alive
+        counter; any other value is sent as is and the counter is left alone (a fault
+        injection that repeats a counter)."""
+        data = m.layout.pack(values)
+        e2e = m.e2e
+        if e2e is not None:
+            if counter < 0:
+                counter = m.counter
+                m.counter = (counter + 1) & e2e.counter_mask
+            protect(data, counter, e2e)
+        m.sent += 1
+        return data
+
+    def run(self, tick: int) -> None:
+        """The transmit task of a tick: ``out`` becomes the frames due at ``tick``."""
+        out = self.out
+        out.clear()
+        self.frames(tick, out)
+
+    def frames(self, tick: int, out: list[tuple[int, bytearray]]) -> None:
+        """Append ``(frame_id, data)`` of every message due at ``tick`` to ``out``."""
+        for m in self.messages:
+            if tick % m.period == 0 and m.binding is not None:
+                out.append((m.layout.frame_id, self.encode(m, m.binding())))
+
+
+__all__ = [
+    "AttrBinding", "Binding", "ComRx", "ComTx", "E2E_BAD_CRC", "RX_FIFO_DEPTH", "RxMessage",
+    "TxMessage",
+]

@@ -1,0 +1,314 @@
+"""DBC files into a :class:`BusSpec`: the single source of truth for frames (offline code).
+
+A bus is described by one or more DBC files: a target's own (``dbc/etb.dbc``) and the bench's
+(``dbc/bench.dbc``, the lockstep ``BENCH_SYNC``). cantools parses them once; this module checks
+what the bench relies on and builds, per message, a :class:`MessageSpec` with the integer
+runtime objects the tick uses (:class:`~canlayer.codec.FrameLayout`,
+:class:`~canlayer.e2e.E2eLayout`).
+
+Conventions read from the DBC (each refused with one :class:`DbcError` line if violated):
+
+* ``GenMsgCycleTime`` (ms, message attribute): cyclic messages; a whole number of base ticks.
+* ``E2E_DataId`` (message attribute): the message is E2E-protected; its fields are the signals
+  whose ``E2E_Role`` attribute is ``Crc`` and ``Counter`` (typed, never found by position).
+  Data ids are unique on a bus.
+* ``HilTickEnd`` (message attribute, 1): the last frame its sender transmits in each tick; in
+  lockstep the receiving side waits for it (the plant for the ECU's actuation, the ECU for the
+  bench's sync). At most one per sender.
+* Senders (``BO_ ... NODE``) and signal receivers give each node's TX and RX sets.
+* Value tables (``VAL_``) name enum values, e.g. ``EcuState``.
+* Every scale is a power of two with offset 0, so raw values are the firmware's Q values.
+
+Reads are bounded: a DBC must be a regular file of at most ``DBC_MAX_BYTES``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cantools
+from cantools.database.can import Database, Message, Signal
+
+from canlayer.codec import FrameLayout, SignalField
+from canlayer.e2e import E2eLayout, protect
+from canlayer.timebase import TICK_US
+
+DBC_DIR_DEFAULT = Path(__file__).resolve().parents[1] / "dbc"
+DBC_DIR_ENV = "HIL_DBC_DIR"
+BENCH_DBC = "bench.dbc"
+DBC_MAX_BYTES = 1 << 20
+
+ROLE_ATTR = "E2E_Role"
+ROLE_CRC = "Crc"
+ROLE_COUNTER = "Counter"
+DATA_ID_ATTR = "E2E_DataId"
+TICK_END_ATTR = "HilTickEnd"
+
+
+class DbcError(Exception):
+    """The DBC is missing, unparsable, or breaks a convention of the bench (one line)."""
+
+
+def dbc_dir() -> Path:
+    """``$HIL_DBC_DIR`` if set, else ``<repo>/dbc`` (read at call time, so tests can redirect)."""
+    directory = os.environ.get(DBC_DIR_ENV)
+    return Path(directory) if directory else DBC_DIR_DEFAULT
+
+
+def dbc_path(name: str) -> Path:
+    """Path of the DBC file ``name`` (e.g. ``etb.dbc``) in :func:`dbc_dir`."""
+    return dbc_dir() / name
+
+
+def load_database(path: str | os.PathLike[str]) -> Database:
+    """Parse one DBC file with cantools; every failure becomes one :class:`DbcError` line."""
+    p = Path(path)
+    hint = f" (set {DBC_DIR_ENV} to the directory of {p.name})"
+    try:
+        st = p.stat()
+    except OSError:
+        raise DbcError(f"DBC file not found: {p}{hint}") from None
+    if not p.is_file():
+        raise DbcError(f"DBC {p} is not a regular file")
+    if st.st_size > DBC_MAX_BYTES:
+        raise DbcError(f"DBC {p} is {st.st_size} bytes, more than the {DBC_MAX_BYTES} allowed")
+    try:
+        db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
+    except Exception as exc:  # cantools raises several unrelated types for a bad file
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise DbcError(f"cannot parse DBC {p}: {first}") from None
+    if not isinstance(db, Database):
+        raise DbcError(f"cannot parse DBC {p}: not a CAN database")
+    return db
+
+
+def _attr(obj: Message | Signal, name: str) -> int | None:
+    """Integer value of a ``BA_`` attribute of a message or signal (None if not set)."""
+    dbc = obj.dbc
+    if dbc is None or name not in dbc.attributes:
+        return None
+    return int(dbc.attributes[name].value)
+
+
+def _role(db: Database, signal: Signal) -> str | None:
+    """``Crc``, ``Counter`` or None from the signal's ``E2E_Role`` enum attribute."""
+    value = _attr(signal, ROLE_ATTR)
+    if value is None:
+        return None
+    definition = db.dbc.attribute_definitions.get(ROLE_ATTR) if db.dbc else None
+    choices = list(definition.choices or []) if definition is not None else []
+    label = choices[value] if 0 <= value < len(choices) else None
+    return None if label in (None, "None") else label
+
+
+def _raw_limit(signal: Signal, value: float | None, default: int) -> int:
+    if value is None:
+        return default
+    return round(value / signal.scale)
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """One message of the bus, with the runtime objects built from it.
+
+    ``layout`` packs/unpacks raw values; ``e2e`` is None for an unprotected message;
+    ``cycle_ticks`` is None for an event message; ``crc_index``/``counter_index`` are positions
+    in the value tuples; ``choices`` maps signal name to its value table.
+    """
+
+    name: str
+    frame_id: int
+    length: int
+    senders: tuple[str, ...]
+    receivers: frozenset[str]
+    cycle_ms: int | None
+    cycle_ticks: int | None
+    e2e: E2eLayout | None
+    crc_index: int | None
+    counter_index: int | None
+    tick_end: bool
+    layout: FrameLayout
+    message: Message
+    source: str
+    choices: dict[str, dict[int, str]]
+
+    @property
+    def signal_names(self) -> tuple[str, ...]:
+        return self.layout.names
+
+    @property
+    def payload_indices(self) -> tuple[int, ...]:
+        """Positions of the signals other than the E2E fields."""
+        return tuple(i for i in range(len(self.layout.names))
+                     if i not in (self.crc_index, self.counter_index))
+
+    def encode(self, values: Sequence[int], counter: int | None = None) -> bytearray:
+        """Pack ``values`` (signal order; E2E positions may hold anything) and protect them
+        with ``counter`` if the message is E2E-protected (offline helper: tests, tools)."""
+        vals = list(values)
+        if self.e2e is not None:
+            vals[self.crc_index] = 0  # type: ignore[index]
+            vals[self.counter_index] = 0  # type: ignore[index]
+        data = self.layout.pack(vals)
+        if self.e2e is not None:
+            if counter is None:
+                raise ValueError(f"{self.name} is E2E-protected: give a counter")
+            protect(data, counter, self.e2e)
+        return data
+
+    def decode(self, data: bytes | bytearray) -> dict[str, int]:
+        return self.layout.unpack_dict(data)
+
+
+def _message_spec(db: Database, m: Message, source: str) -> MessageSpec:
+    if m.is_multiplexed():
+        raise DbcError(f"{m.name}: multiplexed messages are not supported")
+    if m.is_extended_frame:
+        raise DbcError(f"{m.name}: extended (29-bit) ids are not used on this bench")
+    fields = []
+    roles: dict[str, int] = {}
+    for i, s in enumerate(m.signals):
+        if s.byte_order != "little_endian":
+            raise DbcError(f"{m.name}.{s.name}: big-endian signals are not supported")
+        if s.is_float:
+            raise DbcError(f"{m.name}.{s.name}: float signals are not supported")
+        q = -math.log2(s.scale) if s.scale > 0 else math.nan
+        if s.offset != 0 or not (q == int(q)):
+            raise DbcError(f"{m.name}.{s.name}: scale {s.scale} offset {s.offset}: only power-of-"
+                           "two scales with offset 0 keep raw values equal to firmware Q values")
+        lo_w = -(1 << (s.length - 1)) if s.is_signed else 0
+        hi_w = (1 << (s.length - 1)) - 1 if s.is_signed else (1 << s.length) - 1
+        lo_raw = max(lo_w, _raw_limit(s, s.minimum, lo_w))
+        hi_raw = min(hi_w, _raw_limit(s, s.maximum, hi_w))
+        fields.append(SignalField(s.name, s.start, s.length, s.is_signed, lo_raw, hi_raw))
+        role = _role(db, s)
+        if role is not None:
+            if role in roles:
+                raise DbcError(f"{m.name}: two signals with {ROLE_ATTR} {role}")
+            roles[role] = i
+    data_id = _attr(m, DATA_ID_ATTR)
+    e2e = None
+    crc_index = roles.get(ROLE_CRC)
+    counter_index = roles.get(ROLE_COUNTER)
+    if data_id is not None and data_id != 0:
+        if crc_index is None or counter_index is None:
+            raise DbcError(f"{m.name}: has {DATA_ID_ATTR} but no signals typed {ROLE_ATTR} "
+                           f"{ROLE_CRC} and {ROLE_COUNTER}")
+        crc, ctr = fields[crc_index], fields[counter_index]
+        if (crc.shift, crc.bits) != (0, 8) or (ctr.shift, ctr.bits) != (8, 4):
+            raise DbcError(f"{m.name}: E2E layout (CRC {crc.bits} bits at {crc.shift}, counter "
+                           f"{ctr.bits} bits at {ctr.shift}) is not implemented: use an 8-bit "
+                           "CRC at bit 0 and a 4-bit counter at bit 8")
+        e2e = E2eLayout(data_id, crc_bits=8, counter_byte=1, counter_mask=0x0F)
+    elif roles:
+        raise DbcError(f"{m.name}: signals typed {ROLE_ATTR} but no {DATA_ID_ATTR}")
+    cycle = m.cycle_time or None
+    cycle_ticks = None
+    if cycle is not None:
+        if (cycle * 1000) % TICK_US:
+            raise DbcError(f"{m.name}: cycle time {cycle} ms is not a whole number of "
+                           f"{TICK_US} us ticks")
+        cycle_ticks = cycle * 1000 // TICK_US
+    receivers = frozenset(r for s in m.signals for r in s.receivers)
+    choices = {s.name: {int(k): str(v) for k, v in s.choices.items()}
+               for s in m.signals if s.choices}
+    return MessageSpec(
+        name=m.name, frame_id=m.frame_id, length=m.length, senders=tuple(m.senders),
+        receivers=receivers, cycle_ms=cycle, cycle_ticks=cycle_ticks, e2e=e2e,
+        crc_index=crc_index, counter_index=counter_index,
+        tick_end=bool(_attr(m, TICK_END_ATTR)), layout=FrameLayout(m.frame_id, m.name, m.length,
+                                                                 tuple(fields)),
+        message=m, source=source, choices=choices,
+    )
+
+
+class BusSpec:
+    """Every message of one bus, from one or more DBC files; by name, by id and per node."""
+
+    def __init__(self, paths: Iterable[str | os.PathLike[str]]) -> None:
+        self.paths = tuple(Path(p) for p in paths)
+        self.databases: list[Database] = []
+        self.messages: list[MessageSpec] = []
+        self.by_name: dict[str, MessageSpec] = {}
+        self.by_id: dict[int, MessageSpec] = {}
+        self.nodes: list[str] = []
+        data_ids: dict[int, str] = {}
+        for path in self.paths:
+            db = load_database(path)
+            self.databases.append(db)
+            for node in db.nodes:
+                if node.name not in self.nodes:
+                    self.nodes.append(node.name)
+            for m in db.messages:
+                spec = _message_spec(db, m, path.name)
+                for key, table, what in ((spec.name, self.by_name, "name"),
+                                         (spec.frame_id, self.by_id, "id")):
+                    other = table.get(key)  # type: ignore[call-overload]
+                    if other is not None:
+                        shown = f"0x{key:X}" if what == "id" else key
+                        raise DbcError(f"message {what} {shown} twice: {other.name} "
+                                       f"({other.source}) and {spec.name} ({spec.source})")
+                if spec.e2e is not None:
+                    if spec.e2e.data_id in data_ids:
+                        raise DbcError(f"E2E data id {spec.e2e.data_id} twice: "
+                                       f"{data_ids[spec.e2e.data_id]} and {spec.name}")
+                    data_ids[spec.e2e.data_id] = spec.name
+                self.messages.append(spec)
+                self.by_name[spec.name] = spec
+                self.by_id[spec.frame_id] = spec
+        for node in self.nodes:
+            ends = [m.name for m in self.sent_by((node,)) if m.tick_end]
+            if len(ends) > 1:
+                raise DbcError(f"node {node} has more than one {TICK_END_ATTR} message: "
+                               f"{', '.join(ends)}")
+
+    def __iter__(self) -> Iterator[MessageSpec]:
+        return iter(self.messages)
+
+    def __len__(self) -> int:
+        return len(self.messages)
+
+    def __getitem__(self, name: str) -> MessageSpec:
+        try:
+            return self.by_name[name]
+        except KeyError:
+            raise DbcError(f"no message {name!r} on this bus "
+                           f"({', '.join(self.by_name)})") from None
+
+    def sent_by(self, nodes: Iterable[str]) -> list[MessageSpec]:
+        """Messages sent by any of ``nodes``, in DBC order."""
+        ns = set(nodes)
+        return [m for m in self.messages if ns.intersection(m.senders)]
+
+    def received_by(self, nodes: Iterable[str]) -> list[MessageSpec]:
+        """Messages with a signal received by any of ``nodes`` (and not sent by them)."""
+        ns = set(nodes)
+        return [m for m in self.messages if ns & m.receivers and not ns.intersection(m.senders)]
+
+    def tx_order(self, nodes: Iterable[str]) -> list[MessageSpec]:
+        """What ``nodes`` send, in the order a tick sends it: DBC order, tick-end frames last."""
+        sent = self.sent_by(nodes)
+        return [m for m in sent if not m.tick_end] + [m for m in sent if m.tick_end]
+
+    def choices(self, message: str, signal: str) -> dict[int, str]:
+        """The value table of ``message.signal`` (DbcError if it has none)."""
+        table = self[message].choices.get(signal)
+        if not table:
+            raise DbcError(f"{message}.{signal} has no value table")
+        return table
+
+    def merged_dbc_text(self) -> str:
+        """One DBC holding every message and node of the bus, for tools that take one file
+        (``cantools decode``); written beside each run as ``bus.dbc``."""
+        merged = cantools.database.load_file(str(self.paths[0]), database_format="dbc")
+        nodes = list(merged.nodes)
+        for path in self.paths[1:]:
+            merged.add_dbc_file(str(path))  # takes the last file's nodes and definitions
+            nodes += [n for n in merged.nodes if n.name not in {x.name for x in nodes}]
+        merged.nodes[:] = nodes
+        merged.refresh()
+        return merged.as_dbc_string()

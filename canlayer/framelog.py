@@ -1,0 +1,65 @@
+"""candump ``-L`` log of every frame the plant sends or receives (python-can CanutilsLogWriter).
+
+Timestamps. In realtime mode a frame is stamped with the wall clock when it was sent or
+received. In lockstep mode wall time means nothing, so frames are stamped on a model bus
+timeline: a frame starts no earlier than its tick (``k`` ms) and no earlier than the end of the
+previous frame, and occupies its worst-case bit time at the bus bitrate. The log then replays
+(``canplayer``, ``python -m can.player``) with the spacing a real 1 Mbit/s bus would have, and
+two lockstep runs give identical files.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from pathlib import Path
+
+import can
+
+from canlayer.busload import frame_bits
+
+BITRATE = 1_000_000
+
+
+@functools.cache
+def _frame_time_s(dlc: int, extended: bool) -> float:
+    return frame_bits(dlc, True, extended) / BITRATE
+
+
+class FrameLog:
+    def __init__(self, path: Path | None, channel: str, lockstep: bool) -> None:
+        self.lockstep = lockstep
+        self.channel = channel
+        self._writer = can.CanutilsLogWriter(str(path), channel=channel) if path else None
+        self._t_free_s = 0.0
+        self.count = 0
+        self.timestamps: list[float] = []
+        self.dlcs: list[int] = []
+
+    def _stamp(self, msg: can.Message, k: int, is_rx: bool) -> None:
+        if self.lockstep:
+            t = max(self._t_free_s, k / 1000.0)
+            self._t_free_s = t + _frame_time_s(msg.dlc, msg.is_extended_id)
+        else:
+            t = msg.timestamp if msg.timestamp else time.time()
+        msg.timestamp = t
+        msg.is_rx = is_rx
+        msg.channel = self.channel
+        self.count += 1
+        self.timestamps.append(t)
+        self.dlcs.append(msg.dlc)
+        if self._writer is not None:
+            self._writer.on_message_received(msg)
+
+    def tx(self, msg: can.Message, k: int) -> None:
+        if not self.lockstep:
+            msg.timestamp = time.time()
+        self._stamp(msg, k, False)
+
+    def rx(self, msg: can.Message, k: int) -> None:
+        self._stamp(msg, k, True)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.stop()
+            self._writer = None

@@ -1,0 +1,188 @@
+"""ECU adapter: the CAN driver, COM and the executive around one target's application.
+
+:class:`EcuDefinition` is what a target's firmware package declares (``firmware/etb``): its DBC
+node and files, its application class, calibration and signal map, its DTC names. From it and
+the bus's DBC, :class:`EcuNode` builds the ECU:
+
+* COM receive for every message the node receives (``canlayer.com.ComRx``; timeouts after
+  ``cal.rx_timeout_periods`` cycle times), except the bench's own frames;
+* COM transmit for every message it sends, in tick order (``canlayer.com.ComTx``), each value
+  bound to the application variable the signal map names and saturated to the DBC range;
+* the executive running the application's tasks and then COM transmit.
+
+``on_frame`` is the CAN receive interrupt (acceptance filter, RX FIFO); it returns True for the
+bench's lockstep trigger (``BENCH_SYNC``). ``tick`` is the 1 ms timer interrupt: one executive
+tick, whose frames it hands to the driver as python-can messages. Neither reads a clock; only the
+drivers in ``hil/drivers.py`` do.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+
+from canlayer.com import AttrBinding, ComRx, ComTx, RxMessage, TxMessage
+from canlayer.dbc import BusSpec, DbcError, MessageSpec
+from canlayer.timebase import TICK_US
+from firmware.common.executive import Executive
+from firmware.common.signals import FwSignal
+from firmware.common.states import STATE_NAMES
+
+BENCH_NODE = "BENCH"
+
+
+@dataclass(frozen=True)
+class EcuDefinition:
+    """Firmware side of a target: everything the platform needs to build and report the ECU.
+
+    ``app_class(cal, com_rx)`` builds the application; it must expose ``ecu_state``,
+    ``limp_tick``, ``dtc`` (a ``DtcMemory``), ``exec_kick``, the executive's task methods and
+    every variable its signal map names. ``build_calibration(overrides)`` returns the integer
+    calibration record (with ``rx_timeout_periods``); ``dtc_info`` maps a DTC bit to
+    ``(name, reason, freeze unit)``.
+    """
+
+    target: str
+    node: str
+    dbc_files: tuple[str, ...]
+    app_class: Callable[..., Any]
+    build_calibration: Callable[..., Any]
+    signal_map: Mapping[tuple[str, str], FwSignal]
+    dtc_info: Mapping[int, tuple[str, str, str]]
+    status_state: tuple[str, str] = ("", "EcuState")  # (message, signal) the ECU reports in
+
+
+def _check_q(m: MessageSpec, signal: str, fw: FwSignal) -> None:
+    scale = m.message.get_signal_by_name(signal).scale
+    if scale != 2.0 ** -fw.q:
+        raise DbcError(f"{m.name}.{signal}: DBC scale {scale} but the signal map says "
+                       f"{fw.var} is Q{fw.q} (scale {2.0 ** -fw.q})")
+
+
+def _mapped(m: MessageSpec, signal_map: Mapping[tuple[str, str], FwSignal]
+            ) -> list[tuple[int, FwSignal]]:
+    """``(index, FwSignal)`` of every payload signal of ``m``; refuses an unmapped one."""
+    out = []
+    for i in m.payload_indices:
+        name = m.signal_names[i]
+        fw = signal_map.get((m.name, name))
+        if fw is None:
+            raise DbcError(f"{m.name}.{name} has no firmware variable in the signal map")
+        _check_q(m, name, fw)
+        out.append((i, fw))
+    return out
+
+
+def build_com_rx(spec: BusSpec, node: str, signal_map: Mapping[tuple[str, str], FwSignal],
+                 timeout_periods: int) -> ComRx:
+    """COM receive of ``node``: every message it receives except the bench's frames."""
+    boxes = []
+    for m in spec.received_by([node]):
+        if BENCH_NODE in m.senders:
+            continue
+        slots = {fw.var: i for i, fw in _mapped(m, signal_map)}
+        timeout = (m.cycle_ticks or 0) * timeout_periods
+        boxes.append(RxMessage(m.layout, m.e2e, timeout, slots))
+    return ComRx(boxes)
+
+
+def build_com_tx(spec: BusSpec, node: str, signal_map: Mapping[tuple[str, str], FwSignal],
+                 source: object) -> ComTx:
+    """COM transmit of ``node``: its messages in tick order, bound to ``source``'s variables."""
+    msgs = []
+    for m in spec.tx_order([node]):
+        entries = []
+        for i, fw in _mapped(m, signal_map):
+            if not hasattr(source, fw.var):
+                raise DbcError(f"{m.name}.{m.signal_names[i]}: the application has no "
+                               f"variable {fw.var!r}")
+            f = m.layout.fields[i]
+            entries.append((i, fw.var, f.lo_raw, f.hi_raw))
+        if m.cycle_ticks is None:
+            raise DbcError(f"{m.name}: an ECU message without GenMsgCycleTime")
+        binding = AttrBinding(source, entries, len(m.signal_names))
+        msgs.append(TxMessage(m.layout, m.e2e, m.cycle_ticks, binding, m.tick_end))
+    return ComTx(msgs)
+
+
+@dataclass
+class EcuNode:
+    definition: EcuDefinition
+    spec: BusSpec
+    cal: Any
+    stop_at_tick: int | None = None  # fault ecu-stop@T: the ECU goes silent from this tick
+    app: Any = field(init=False)
+    executive: Executive = field(init=False)
+
+    def __post_init__(self) -> None:
+        d = self.definition
+        self.rx = build_com_rx(self.spec, d.node, d.signal_map, self.cal.rx_timeout_periods)
+        self.app = d.app_class(self.cal, self.rx)
+        self.tx = build_com_tx(self.spec, d.node, d.signal_map, self.app)
+        self.executive = Executive(self.app, com_tx=self.tx.run)
+        self.app.exec_kick = self.executive.kick
+        syncs = [m for m in self.spec.sent_by([BENCH_NODE]) if m.tick_end]
+        self._sync_id = syncs[0].frame_id if syncs else -1
+        self.stopped = False
+
+    @property
+    def tick_count(self) -> int:
+        return self.executive.tick_count
+
+    def on_frame(self, msg: can.Message) -> bool:
+        """Receive interrupt; returns True for a lockstep tick trigger (``BENCH_SYNC``)."""
+        fid = msg.arbitration_id
+        if fid == self._sync_id and not msg.is_extended_id:
+            return True
+        self.rx.push(fid, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame)
+        return False
+
+    def tick(self) -> list[can.Message]:
+        """Run one firmware tick and return the frames to transmit (tick-end frame last)."""
+        if self.stop_at_tick is not None and self.executive.tick_count >= self.stop_at_tick:
+            self.stopped = True
+            return []
+        self.executive.tick()
+        return [can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+                for fid, data in self.tx.out]
+
+    def report(self) -> dict:
+        """What the run's metrics need from the ECU, as JSON-ready values."""
+        a = self.app
+        us = TICK_US
+        dtcs = []
+        for bit, rec in sorted(a.dtc.records.items(), key=lambda kv: kv[1].first_tick):
+            name, reason, unit = self.definition.dtc_info[bit]
+            dtcs.append({"dtc": name, "bit": bit, "first_ms": rec.first_tick * us // 1000,
+                         "reason": reason, "freeze_value": rec.freeze_value,
+                         "freeze_unit": unit})
+        rx = self.rx
+        return {
+            "ticks": self.executive.tick_count,
+            "final_state": STATE_NAMES[a.ecu_state],
+            "limp_entered_ms": a.limp_tick * us // 1000 if a.limp_tick >= 0 else None,
+            "dtc_mask": a.dtc.mask,
+            "dtcs": dtcs,
+            "rejected_crc": rx.rejected_crc(),
+            "rejected_counter": rx.rejected_counter(),
+            "rx_timeouts": rx.timeouts(),
+            "rx_fifo_overruns": rx.fifo_overruns,
+            "rx_filtered_id": rx.filtered_id,
+            "rx_filtered_format": rx.filtered_format,
+            "rx_filtered_length": rx.filtered_length,
+            "tx_saturations": sum(m.binding.saturations for m in self.tx.messages
+                                  if isinstance(m.binding, AttrBinding)),
+            "task_errors": self.executive.task_errors,
+            "watchdog_trips": self.executive.wdg_trips,
+            "last_task_error": self.executive.last_error,
+            "stopped_by_fault": self.stopped,
+        }
+
+
+def make_ecu(definition: EcuDefinition, spec: BusSpec,
+             overrides: Mapping[str, object] | None = None,
+             stop_at_tick: int | None = None) -> EcuNode:
+    return EcuNode(definition, spec, definition.build_calibration(overrides), stop_at_tick)

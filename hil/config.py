@@ -1,0 +1,122 @@
+"""A run's configuration (``run_config.json``) and its validation before any process starts.
+
+Everything a user can get wrong (target, profile, CSV, DBC, transport, ``--set``, ``--fault``,
+target options) is checked by :func:`validate` and reported as one :class:`RunError` line.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from canlayer.dbc import BusSpec, DbcError
+from canlayer.transport import resolve_transport
+from hil.targets import Target, TargetError, get_target
+from plant_emulator.faults import Fault, parse_fault
+
+MODES = ("lockstep", "realtime")
+MAX_DURATION_S = 24 * 3600
+
+
+class RunError(Exception):
+    """A user-facing failure: printed as one ``error:`` line, exit status 2."""
+
+
+@dataclass
+class RunConfig:
+    target: str = "etb"
+    profile: str | None = None
+    profile_csv: str | None = None
+    duration_s: float = 2.0
+    mode: str = "lockstep"
+    transport: str = "auto"
+    channel: str | None = None
+    seed: int = 0
+    options: dict[str, str] = field(default_factory=dict)  # target options, e.g. compensation
+    sets: dict[str, Any] = field(default_factory=dict)
+    faults: list[str] = field(default_factory=list)
+    out: str = "out/run"
+    interface: str = ""  # resolved python-can interface
+    plot: bool = True
+
+    def save(self, rundir: Path) -> None:
+        (rundir / "run_config.json").write_text(json.dumps(asdict(self), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, rundir: Path) -> RunConfig:
+        return cls(**json.loads((rundir / "run_config.json").read_text()))
+
+    @property
+    def lockstep(self) -> bool:
+        return self.mode == "lockstep"
+
+    def get_target(self) -> Target:
+        return get_target(self.target)
+
+    def calibration_overrides(self, target: Target | None = None) -> dict[str, Any]:
+        """``--set`` values, plus each target option not overridden by a ``--set``."""
+        t = target or self.get_target()
+        ov = dict(self.sets)
+        for opt in t.options:
+            value = self.options.get(opt.name, opt.default)
+            ov.setdefault(opt.param, float(opt.choices.index(value)))
+        return ov
+
+    def parsed_faults(self, target: Target | None = None) -> list[Fault]:
+        kinds = (target or self.get_target()).fault_kinds
+        return [parse_fault(f, kinds) for f in self.faults]
+
+
+def parse_sets(items: list[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise RunError(f"bad --set {item!r}: expected NAME=VALUE")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise RunError(f"bad --set {item!r}: {value!r} is not a number") from None
+    return out
+
+
+def validate(cfg: RunConfig) -> tuple[Target, np.ndarray, BusSpec]:
+    """Check everything before a process starts; returns the target, setpoints and bus."""
+    try:
+        target = cfg.get_target()
+    except TargetError as exc:
+        raise RunError(str(exc)) from None
+    if cfg.mode not in MODES:
+        raise RunError(f"unknown mode {cfg.mode!r} (choose from {', '.join(MODES)})")
+    for opt in target.options:
+        value = cfg.options.get(opt.name, opt.default)
+        if value not in opt.choices:
+            raise RunError(f"unknown {opt.name} {value!r} (choose from {', '.join(opt.choices)})")
+    unknown = set(cfg.options) - {o.name for o in target.options}
+    if unknown:
+        raise RunError(f"target {target.name} has no option {sorted(unknown)[0]!r}")
+    if not (cfg.duration_s > 0) or cfg.duration_s > MAX_DURATION_S:
+        raise RunError(f"bad --duration {cfg.duration_s!r}: seconds > 0 expected")
+    try:
+        if cfg.profile_csv:
+            setpoints = target.load_profile_csv(cfg.profile_csv, cfg.duration_s)
+        else:
+            profile = cfg.profile or target.default_profile
+            if profile not in target.profiles:
+                raise RunError(f"unknown profile {profile!r} (choose from "
+                               f"{', '.join(target.profiles)} or use --profile-csv)")
+            cfg.profile = profile
+            setpoints = target.make_profile(profile, cfg.duration_s, cfg.seed)
+        target.ecu.build_calibration(cfg.calibration_overrides(target))  # derived values too
+        cfg.parsed_faults(target)
+        spec = target.bus_spec()
+        interface, channel = resolve_transport(cfg.transport, cfg.channel)
+    # ProfileError, CalibrationError, FaultError and TransportError are ValueErrors
+    except (ValueError, DbcError) as exc:
+        raise RunError(str(exc)) from None
+    cfg.interface, cfg.channel = interface, channel
+    return target, setpoints, spec

@@ -1,0 +1,32 @@
+"""The ``etb`` target: electronic throttle body ECU and plant (seed:
+throttle-by-wire-adaptive-friction). The bench side: setpoint profiles (``profiles.py``),
+metrics (``metrics.py``), plot (``plot.py``)."""
+
+from __future__ import annotations
+
+from firmware.etb import ECU
+from firmware.etb.calibration import resolve
+from hil.etb.metrics import etb_metrics
+from hil.etb.plot import plot_run
+from hil.etb.profiles import CSV_HEADER, PROFILES, load_profile_csv, make_profile
+from hil.targets import Target, TargetOption
+from plant_emulator.etb import PLANT
+
+TARGET = Target(
+    name="etb",
+    description="electronic throttle body (position PID, friction compensation, dual TPS)",
+    ecu=ECU,
+    plant=PLANT,
+    profiles=PROFILES,
+    default_profile="step",
+    csv_header=CSV_HEADER,
+    make_profile=make_profile,
+    load_profile_csv=load_profile_csv,
+    resolve_calibration=resolve,
+    metrics=etb_metrics,
+    plot=plot_run,
+    key_metrics=("rms_error_pct", "max_abs_error_pct", "rise_time_ms", "rise_time_bound_ms",
+                 "overshoot_pct", "settling_time_ms", "steady_state_error_pct", "max_stick_ms"),
+    options=(TargetOption("compensation", "friction_mode", ("off", "coulomb", "stribeck"),
+                          "stribeck", "friction compensator (= --set friction_mode=...)"),),
+)

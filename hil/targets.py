@@ -1,0 +1,113 @@
+"""The target table: what ``hil run TARGET`` can run, and the one place a new target is added.
+
+A target is an ECU (``firmware/<t>``: an :class:`~firmware.node.EcuDefinition`), a plant
+(``plant_emulator/<t>``: a :class:`~plant_emulator.node.PlantDefinition`), a DBC (``dbc/<t>.dbc``)
+and the bench-side pieces below (profiles, metrics, plot, target options), gathered in one
+:class:`Target` (``hil/<t>/__init__.py``). The drivers, the runner and the CLI only use this
+table and the node protocols; nothing else in the platform names a target.
+
+Built-in targets are listed in ``BUILTIN``. More can be added without touching the platform:
+``HIL_TARGETS=package.module[:ATTR],...`` names modules whose ``TARGET`` (or ``ATTR``) is a
+:class:`Target`; child processes inherit the variable. The tests define a dummy target that way.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from canlayer.dbc import BENCH_DBC, BusSpec, dbc_path
+from firmware.node import EcuDefinition
+from plant_emulator.faults import GENERIC_FAULTS
+from plant_emulator.node import PlantDefinition
+
+TARGETS_ENV = "HIL_TARGETS"
+BUILTIN = {"etb": "hil.etb"}
+
+
+class TargetError(ValueError):
+    """Unknown or broken target (one line for the user)."""
+
+
+@dataclass(frozen=True)
+class TargetOption:
+    """A target-specific ``hil run`` option that sets one calibration parameter, e.g. the
+    throttle's ``--compensation stribeck`` is ``--set friction_mode=stribeck``."""
+
+    name: str
+    param: str
+    choices: tuple[str, ...]
+    default: str
+    help: str
+
+
+@dataclass(frozen=True)
+class Target:
+    """Everything ``hil run`` needs about one target (see the module docstring).
+
+    ``make_profile(name, duration_s, seed)`` and ``load_profile_csv(path, duration_s)`` give the
+    per-tick setpoints; ``metrics(trace, values)`` the target's metrics from the plant trace and
+    the resolved calibration values; ``plot(trace, path, title)`` draws ``plot.png``;
+    ``resolve_calibration(overrides)`` returns the calibration's physical values.
+    """
+
+    name: str
+    description: str
+    ecu: EcuDefinition
+    plant: PlantDefinition
+    profiles: tuple[str, ...]
+    default_profile: str
+    csv_header: str
+    make_profile: Callable[[str, float, int], np.ndarray]
+    load_profile_csv: Callable[[str, float], np.ndarray]
+    resolve_calibration: Callable[[Mapping[str, Any]], Mapping[str, Any]]
+    metrics: Callable[[dict[str, np.ndarray], Mapping[str, Any]], dict]
+    plot: Callable[[dict[str, np.ndarray], Path, str], None]
+    key_metrics: tuple[str, ...] = ()
+    options: tuple[TargetOption, ...] = field(default_factory=tuple)
+
+    def dbc_paths(self) -> list[Path]:
+        return [dbc_path(f) for f in self.ecu.dbc_files] + [dbc_path(BENCH_DBC)]
+
+    def bus_spec(self) -> BusSpec:
+        return BusSpec(self.dbc_paths())
+
+    @property
+    def fault_kinds(self) -> dict[str, str | None]:
+        return {**GENERIC_FAULTS, **self.plant.fault_kinds}
+
+
+def _load(ref: str) -> Target:
+    module_name, _, attr = ref.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise TargetError(f"cannot import target module {module_name!r}: {exc}") from None
+    target = getattr(module, attr or "TARGET", None)
+    if not isinstance(target, Target):
+        raise TargetError(f"{ref}: no Target named {attr or 'TARGET'}")
+    return target
+
+
+def registry() -> dict[str, Target]:
+    """Every target: the built-in ones and those named by ``$HIL_TARGETS``."""
+    out: dict[str, Target] = {}
+    refs = list(BUILTIN.values())
+    refs += [r.strip() for r in os.environ.get(TARGETS_ENV, "").split(",") if r.strip()]
+    for ref in refs:
+        t = _load(ref)
+        out[t.name] = t
+    return out
+
+
+def get_target(name: str) -> Target:
+    targets = registry()
+    if name not in targets:
+        raise TargetError(f"unknown target {name!r} (available: {', '.join(sorted(targets))})")
+    return targets[name]

@@ -1,0 +1,115 @@
+"""The emulated throttle body and the vehicle's demand, bound to the frames of ``dbc/etb.dbc``.
+
+Per tick ``k`` (``PlantNode`` calls these): ``begin_tick`` samples both TPS and the current
+sense at ``t = k`` ms; ``tx_values`` gives ``THROTTLE_DEMAND`` (the setpoint profile, Q8 %,
+rounded half up and clamped to 0..100 %), ``ETB_SENSORS`` and ``PLANT_AUX`` (battery, Q8 V);
+``on_rx`` takes the accepted ``ETB_ACTUATION`` (the H-bridge holds it, as a driver does) and the
+ECU's status values for the trace; ``integrate`` records trace row ``k`` (state at ``t = k`` and
+the command applied over ``[k, k+1]``) and steps the plant one tick. A command that timed out
+switches the bridge off.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from canlayer.dbc import BusSpec
+from plant_emulator.etb.model import EtbPlant, tps_counts_to_pct
+from plant_emulator.etb.params import DEFAULT_ETB, EtbParams
+from plant_emulator.faults import Fault
+from plant_emulator.quantize import round_half_up
+
+DEMAND_MAX_Q8 = 100 << 8  # DemandPct is 0..100 % in the DBC
+Q8 = 256.0
+Q10 = 1024.0
+Q15 = 32768.0
+
+TRACE_COLUMNS = (
+    "setpoint_pct", "pos_pct", "vel_pct_s", "tps1_raw", "tps2_raw", "tps1_pct", "tps2_pct",
+    "i_motor_a", "i_meas_a", "duty", "hbridge", "ecu_ref_pct", "i_ff_a", "i_fric_a", "stuck",
+)
+
+
+class EtbBench:
+    trace_columns = TRACE_COLUMNS
+
+    def __init__(self, spec: BusSpec, setpoints_pct: np.ndarray, seed: int,
+                 params: EtbParams = DEFAULT_ETB) -> None:
+        self.plant = EtbPlant(params, seed=seed)
+        self.setpoints = np.asarray(setpoints_pct, dtype=np.float64)
+        lay = {name: spec[name].layout for name in
+               ("THROTTLE_DEMAND", "ETB_SENSORS", "PLANT_AUX", "ETB_ACTUATION", "ETB_STATUS",
+                "ETB_CONTROL")}
+        self._n = {name: len(layout.names) for name, layout in lay.items()}
+        self._i_demand = lay["THROTTLE_DEMAND"].index("DemandPct")
+        s = lay["ETB_SENSORS"]
+        self._i_sensors = (s.index("Tps1Raw"), s.index("Tps2Raw"), s.index("MotorCurrent"))
+        self._i_vbat = lay["PLANT_AUX"].index("BatteryVoltage")
+        a = lay["ETB_ACTUATION"]
+        self._i_enable, self._i_duty = a.index("HBridgeEnable"), a.index("Duty")
+        self._i_ref = lay["ETB_STATUS"].index("SetpointPct")
+        c = lay["ETB_CONTROL"]
+        self._i_ff, self._i_fric = c.index("CurrentFeedFwd"), c.index("CurrentFriction")
+        self._k = 0
+        self._sensors = (0, 0, 0)
+        self.duty_q15 = 0
+        self.enable = 0
+        self.ecu_ref_q8 = 0
+        self.i_ff_q10 = 0
+        self.i_fric_q10 = 0
+
+    # ------------------------------------------------------------------ bus side
+    def apply_fault(self, fault: Fault, k: int) -> None:
+        if fault.kind == "tps2-offset":
+            self.plant.tps2_offset_pct = float(fault.value or 0.0)
+
+    def begin_tick(self, k: int) -> None:
+        self._k = k
+        self._sensors = self.plant.sample_sensors()
+
+    def tx_values(self, message: str) -> list[int]:
+        v = [0] * self._n[message]
+        if message == "ETB_SENSORS":
+            for i, x in zip(self._i_sensors, self._sensors, strict=True):
+                v[i] = x
+        elif message == "THROTTLE_DEMAND":
+            sp = round_half_up(float(self.setpoints[self._k]) * Q8)
+            v[self._i_demand] = min(max(sp, 0), DEMAND_MAX_Q8)
+        elif message == "PLANT_AUX":
+            v[self._i_vbat] = self.plant.vbat_q8_raw()
+        else:
+            raise KeyError(f"the ETB bench does not send {message}")
+        return v
+
+    def on_rx(self, message: str, values: tuple[int, ...], k: int) -> None:
+        if message == "ETB_ACTUATION":
+            self.enable, self.duty_q15 = values[self._i_enable], values[self._i_duty]
+        elif message == "ETB_STATUS":
+            self.ecu_ref_q8 = values[self._i_ref]
+        elif message == "ETB_CONTROL":
+            self.i_ff_q10, self.i_fric_q10 = values[self._i_ff], values[self._i_fric]
+
+    # ------------------------------------------------------------------ physics
+    def integrate(self, k: int, command_timed_out: bool, tr: dict[str, np.ndarray]) -> None:
+        if command_timed_out:
+            self.enable, self.duty_q15 = 0, 0
+        duty = self.duty_q15 / Q15
+        en = bool(self.enable)
+        p = self.plant
+        tps1, tps2, i_q10 = self._sensors
+        tr["setpoint_pct"][k] = self.setpoints[k]
+        tr["pos_pct"][k] = p.pos_pct
+        tr["vel_pct_s"][k] = p.vel_pct_s
+        tr["tps1_raw"][k] = tps1
+        tr["tps2_raw"][k] = tps2
+        tr["tps1_pct"][k] = tps_counts_to_pct(tps1, 1, p.params)
+        tr["tps2_pct"][k] = tps_counts_to_pct(tps2, 2, p.params)
+        tr["i_motor_a"][k] = p.i_a
+        tr["i_meas_a"][k] = i_q10 / Q10
+        tr["duty"][k] = duty if en else 0.0
+        tr["hbridge"][k] = 1.0 if en else 0.0
+        tr["ecu_ref_pct"][k] = self.ecu_ref_q8 / Q8
+        tr["i_ff_a"][k] = self.i_ff_q10 / Q10
+        tr["i_fric_a"][k] = self.i_fric_q10 / Q10
+        tr["stuck"][k] = 1.0 if p.stuck else 0.0
+        p.step_tick(duty, en)

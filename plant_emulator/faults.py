@@ -1,0 +1,129 @@
+"""Fault injection: the specs a user gives (``--fault KIND[:VALUE]@T``) and their per-tick plan.
+
+Generic faults, offered by every target (``T`` in seconds of run time; "the sensor frame" is the
+target's ``fault_message``, ``ETB_SENSORS`` for the throttle):
+
+* ``sensor-drop:MS@T``    the plant sends no sensor frame for MS ms from T
+* ``crc-corrupt:N@T``     the next N sensor frames from T carry a bit error (CRC fails): the most
+  significant bit of the frame's first payload signal flips, so a frame used by mistake would
+  jump visibly (62 % of travel for ``Tps1Raw``)
+* ``counter-repeat:N@T``  the next N sensor frames from T repeat the previous alive counter
+* ``plant-stop@T``        the plant stops transmitting for good (the bench's sync goes on)
+* ``ecu-stop@T``          the ECU stops at tick T (no more frames: a crashed or unpowered ECU)
+
+A target adds its own kinds (the throttle: ``tps2-offset:PCT@T``), applied by its bench.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+from canlayer.timebase import TICK_US
+
+GENERIC_FAULTS: dict[str, str | None] = {
+    "sensor-drop": "MS",
+    "crc-corrupt": "N",
+    "counter-repeat": "N",
+    "plant-stop": None,
+    "ecu-stop": None,
+}
+WHOLE_NUMBER_UNITS = ("N", "MS")
+
+_SPEC = re.compile(r"^(?P<kind>[a-z0-9-]+)(?::(?P<value>[^@]+))?@(?P<at>.+)$")
+
+
+class FaultError(ValueError):
+    """A fault spec that cannot be applied (one line for the user)."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str
+    value: float | None
+    at_ms: int
+
+    @property
+    def at_tick(self) -> int:
+        return self.at_ms * 1000 // TICK_US
+
+    @property
+    def count(self) -> int:
+        return int(self.value or 0)
+
+
+def usage(kinds: Mapping[str, str | None]) -> str:
+    forms = [f"{k}:{v}@T" if v else f"{k}@T" for k, v in kinds.items()]
+    return "expected one of " + ", ".join(forms) + " (T in seconds)"
+
+
+def parse_fault(spec: str, kinds: Mapping[str, str | None] = GENERIC_FAULTS) -> Fault:
+    """Parse one ``--fault`` spec against the fault kinds of a target."""
+    m = _SPEC.match(spec.strip())
+    if not m:
+        raise FaultError(f"bad --fault {spec!r}: {usage(kinds)}")
+    kind, value_s, at_s = m["kind"], m["value"], m["at"]
+    if kind not in kinds:
+        raise FaultError(f"unknown fault {kind!r} in {spec!r}: {usage(kinds)}")
+    try:
+        at = float(at_s)
+    except ValueError:
+        raise FaultError(f"bad time {at_s!r} in --fault {spec!r} (seconds expected)") from None
+    if not math.isfinite(at) or at < 0:
+        raise FaultError(f"bad time {at_s!r} in --fault {spec!r} (seconds >= 0 expected)")
+    unit = kinds[kind]
+    value: float | None = None
+    if unit is None:
+        if value_s is not None:
+            raise FaultError(f"fault {kind!r} takes no value: use {kind}@T")
+    else:
+        if value_s is None:
+            raise FaultError(f"fault {kind!r} needs a value: use {kind}:{unit}@T")
+        try:
+            value = float(value_s)
+        except ValueError:
+            raise FaultError(f"bad value {value_s!r} in --fault {spec!r}") from None
+        if not math.isfinite(value):
+            raise FaultError(f"bad value {value_s!r} in --fault {spec!r}")
+        if unit in WHOLE_NUMBER_UNITS and (value < 1 or value != int(value)):
+            raise FaultError(f"{kind} needs a whole number >= 1, got {value_s!r}")
+    return Fault(kind, value, int(round(at * 1000)))
+
+
+def ecu_stop_tick(faults: Iterable[Fault]) -> int | None:
+    ticks = [f.at_tick for f in faults if f.kind == "ecu-stop"]
+    return min(ticks) if ticks else None
+
+
+@dataclass
+class FaultPlan:
+    """Per-tick state of the generic plant-side faults; target kinds go to ``target_faults``."""
+
+    faults: list[Fault]
+    crc_left: int = 0
+    repeat_left: int = 0
+    drop_until: int = -1
+    stopped_from: int | None = None
+    starting: list[Fault] = field(default_factory=list)  # target faults starting this tick
+
+    def start_tick(self, k: int) -> None:
+        self.starting.clear()
+        for f in self.faults:
+            if f.at_tick != k:
+                continue
+            if f.kind == "crc-corrupt":
+                self.crc_left += f.count
+            elif f.kind == "counter-repeat":
+                self.repeat_left += f.count
+            elif f.kind == "sensor-drop":
+                self.drop_until = max(self.drop_until, k + f.count * 1000 // TICK_US)
+            elif f.kind == "plant-stop":
+                self.stopped_from = k
+            elif f.kind not in GENERIC_FAULTS:
+                self.starting.append(f)
+
+    @property
+    def silent(self) -> bool:
+        return self.stopped_from is not None

@@ -1,0 +1,77 @@
+"""The ETB ECU on a test bench: a real ``EcuNode`` fed with E2E-protected frames built from the
+DBC by ``canlayer.tester.BusTester`` (the one frame-feeding bench of the test suite).
+
+Sensor counts for a position p (%): TPS1 = round(409.5 + 32.76 p), TPS2 = round(3685.5 -
+32.76 p) (0.5 V .. 4.5 V of a 12-bit ADC, rounded half up).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import can
+
+from canlayer.dbc import BENCH_DBC, BusSpec, dbc_path
+from canlayer.tester import BusTester
+from firmware.common.states import STATE_RUN
+from firmware.etb import ECU
+from firmware.node import EcuNode, make_ecu
+
+VBAT_13V5_Q8 = 13 * 256 + 128
+
+
+def etb_spec() -> BusSpec:
+    return BusSpec([dbc_path("etb.dbc"), dbc_path(BENCH_DBC)])
+
+
+def tps_counts(p: float) -> tuple[int, int]:
+    return math.floor(409.5 + 32.76 * p + 0.5), math.floor(3685.5 - 32.76 * p + 0.5)
+
+
+class EcuBench:
+    """``step(p)`` sends one tick's frames (sensors at ``p`` %, demand, aux every 10 ms) and
+    ticks the ECU; ``act(out)`` decodes the actuation frame of that tick."""
+
+    def __init__(self, overrides: Mapping[str, object] | None = None,
+                 node: EcuNode | None = None) -> None:
+        self.spec = etb_spec()
+        self.node = node if node is not None else make_ecu(ECU, self.spec, overrides)
+        self.bus = BusTester(self.spec, self.node.on_frame)
+
+    @property
+    def app(self):  # type: ignore[no-untyped-def]
+        return self.node.app
+
+    def sensors(self, p: float, tps2_offset: float = 0.0, *, tps1: int | None = None,
+                tps2: int | None = None, current_q10: int = 0, counter: int | None = None,
+                corrupt: bool = False) -> None:
+        c1 = tps_counts(p)[0] if tps1 is None else tps1
+        c2 = tps_counts(p + tps2_offset)[1] if tps2 is None else tps2
+        self.bus.send("ETB_SENSORS", counter=counter, corrupt=corrupt, Tps1Raw=c1, Tps2Raw=c2,
+                      MotorCurrent=current_q10)
+
+    def demand(self, pct: float) -> None:
+        self.bus.send("THROTTLE_DEMAND", DemandPct=math.floor(pct * 256 + 0.5))
+
+    def aux(self, vbat_q8: int = VBAT_13V5_Q8) -> None:
+        self.bus.send("PLANT_AUX", BatteryVoltage=vbat_q8)
+
+    def step(self, p: float = 30.0, demand: float | None = None, *, sensors: bool = True,
+             **kw: object) -> list[can.Message]:
+        t = self.node.tick_count
+        if sensors:
+            self.sensors(p, **kw)  # type: ignore[arg-type]
+        self.demand(p if demand is None else demand)
+        if t % 10 == 0:
+            self.aux()
+        return self.node.tick()
+
+    def to_run(self, p: float = 30.0, ticks: int = 30) -> None:
+        for _ in range(ticks):
+            self.step(p)
+        assert self.app.ecu_state == STATE_RUN
+
+    def act(self, out: list[can.Message]) -> dict[str, int]:
+        assert out[-1].arbitration_id == self.spec["ETB_ACTUATION"].frame_id
+        return self.bus.decode(out[-1])

@@ -1,0 +1,232 @@
+"""ETB application (firmware/etb/app.py) through a real ECU node fed by the DBC-driven test
+bench (``tests/ecubench.py``): state machine, timeouts, plausibility, E2E rejection, TX schedule.
+"""
+
+from __future__ import annotations
+
+import pytest
+from ecubench import EcuBench
+
+import firmware.etb.app as etb_app
+from canlayer.e2e import E2E_OK, E2ERxState, e2e_check
+from firmware.common.states import STATE_INIT, STATE_LIMP, STATE_RUN
+from firmware.etb.app import (
+    DTC_INTERNAL,
+    DTC_SENSOR_TIMEOUT,
+    DTC_TPS1_RANGE,
+    DTC_TPS2_RANGE,
+    DTC_TPS_PLAUSIBILITY,
+    DTC_WATCHDOG,
+)
+
+
+# =========================================================================== application
+def test_init_to_run_after_20ms_of_valid_frames() -> None:
+    b = EcuBench()
+    for t in range(19):
+        out = b.step(30.0)
+        assert b.app.ecu_state == STATE_INIT, t
+        act = b.act(out)
+        assert (act["HBridgeEnable"], act["Duty"]) == (0, 0)
+    out = b.step(30.0)  # tick 19: 20th valid tick
+    assert b.app.ecu_state == STATE_RUN
+    assert b.act(out)["HBridgeEnable"] == 1
+    assert b.app.dtc.mask == 0
+    assert abs(b.app.pos_pct_q8 - 30 * 256) <= 8
+
+
+def test_init_waits_for_both_sensor_and_demand_frames() -> None:
+    b = EcuBench()
+    for _ in range(50):
+        t = b.node.tick_count
+        b.sensors(30.0)
+        if t % 10 == 0:
+            b.aux(14 * 256)
+        b.node.tick()
+    assert b.app.ecu_state == STATE_INIT and b.app.dtc.mask == 0
+
+
+def test_sensor_timeout_limp_exactly_10_ticks_after_last_good_frame() -> None:
+    b = EcuBench()
+    b.to_run()
+    last_good = b.node.tick_count
+    b.step(30.0)
+    for k in range(1, 10):
+        out = b.step(30.0, sensors=False)
+        assert b.app.ecu_state == STATE_RUN, k
+        assert b.act(out)["HBridgeEnable"] == 1
+    out = b.step(30.0, sensors=False)  # last_good + 10
+    assert b.app.ecu_state == STATE_LIMP
+    assert b.app.limp_tick == last_good + 10
+    assert b.app.dtc.is_set(DTC_SENSOR_TIMEOUT)
+    rec = b.app.dtc.records[DTC_SENSOR_TIMEOUT]
+    assert (rec.first_tick, rec.freeze_value) == (last_good + 10, 10)
+    act = b.act(out)
+    assert act["Duty"] == 0 and act["HBridgeEnable"] == 0
+    assert b.app.dtc.mask == 1 << DTC_SENSOR_TIMEOUT
+
+
+def test_tps2_offset_sets_plausibility_after_20ms_not_before() -> None:
+    b = EcuBench()
+    b.to_run()
+    onset = b.node.tick_count
+    for k in range(20):
+        b.step(30.0, tps2_offset=10.0)
+        assert not b.app.dtc.is_set(DTC_TPS_PLAUSIBILITY), k
+        assert b.app.ecu_state == STATE_RUN, k
+    out = b.step(30.0, tps2_offset=10.0)  # 21st disagreeing tick = onset + 20
+    assert b.app.dtc.is_set(DTC_TPS_PLAUSIBILITY)
+    rec = b.app.dtc.records[DTC_TPS_PLAUSIBILITY]
+    assert rec.first_tick == onset + 20
+    assert abs(rec.freeze_value + 10 * 256) <= 16  # TPS1 - TPS2 = -10 %
+    assert b.app.ecu_state == STATE_LIMP
+    assert b.act(out)["Duty"] == 0 and b.act(out)["HBridgeEnable"] == 0
+
+
+def test_short_disagreement_is_debounced_away() -> None:
+    b = EcuBench()
+    b.to_run()
+    for _ in range(5):
+        for _ in range(15):
+            b.step(30.0, tps2_offset=10.0)
+        b.step(30.0)  # one agreeing tick resets the debounce
+    assert b.app.ecu_state == STATE_RUN and b.app.dtc.mask == 0
+
+
+@pytest.mark.parametrize(
+    ("kw", "bit", "freeze"),
+    [
+        ({"tps1": 150}, DTC_TPS1_RANGE, 150),
+        ({"tps1": 4000}, DTC_TPS1_RANGE, 4000),
+        ({"tps2": 100}, DTC_TPS2_RANGE, 100),
+        ({"tps2": 3950}, DTC_TPS2_RANGE, 3950),
+    ],
+)
+def test_tps_out_of_range_sets_dtc_and_limp(kw: dict[str, int], bit: int, freeze: int) -> None:
+    b = EcuBench()
+    b.to_run()
+    t = b.node.tick_count
+    out = b.step(30.0, **kw)  # no debounce on a range fault
+    assert b.app.dtc.is_set(bit)
+    assert (b.app.dtc.records[bit].first_tick, b.app.dtc.records[bit].freeze_value) == (t, freeze)
+    assert b.app.ecu_state == STATE_LIMP
+    assert b.act(out)["Duty"] == 0 and b.act(out)["HBridgeEnable"] == 0
+
+
+def test_tps_out_of_range_in_init_goes_to_limp() -> None:
+    b = EcuBench()
+    for _ in range(60):
+        b.step(30.0, tps1=100)
+    assert b.app.ecu_state == STATE_LIMP
+    assert b.app.dtc.is_set(DTC_TPS1_RANGE)
+
+
+def test_bad_crc_and_repeated_counter_are_rejected_before_the_control_code() -> None:
+    b = EcuBench()
+    b.to_run(30.0)
+    com = b.app.com
+    assert (com.rejected_crc(), com.rejected_counter()) == (0, 0)
+    absurd = 95.0  # a position that would be impossible to miss
+    poss = []
+    # bad CRC instead of the good frame of this tick (counter not consumed)
+    b.sensors(absurd, counter=b.bus.counters["ETB_SENSORS"], corrupt=True)
+    b.demand(30.0)
+    b.node.tick()
+    poss.append(b.app.pos_pct_q8)
+    assert com.rejected_crc() == 1
+    for _ in range(3):
+        b.step(30.0)
+        poss.append(b.app.pos_pct_q8)
+    # replay: valid CRC but the counter of the last accepted frame
+    b.sensors(absurd, counter=(b.bus.counters["ETB_SENSORS"] - 1) & 0x0F)
+    b.demand(30.0)
+    b.node.tick()
+    poss.append(b.app.pos_pct_q8)
+    assert com.rejected_counter() == 1
+    for _ in range(3):
+        b.step(30.0)
+        poss.append(b.app.pos_pct_q8)
+    assert all(abs(p - 30 * 256) <= 8 for p in poss), poss
+    assert b.app.ecu_state == STATE_RUN and b.app.dtc.mask == 0
+    assert (com.rejected_crc(), com.rejected_counter()) == (1, 1)
+    # the counts reach ETB_DIAG (100 ms)
+    while b.node.tick_count % 100:
+        out = b.step(30.0)
+    out = b.step(30.0)
+    diag = [m for m in out if m.arbitration_id == b.spec["ETB_DIAG"].frame_id]
+    assert len(diag) == 1
+    d = b.bus.decode(diag[0])
+    assert (d["RejectedCrc"], d["RejectedCounter"], d["RxTimeouts"]) == (1, 1, 0)
+
+
+def test_limp_latches_when_valid_frames_return() -> None:
+    b = EcuBench()
+    b.to_run()
+    for _ in range(12):
+        b.step(30.0, sensors=False)
+    assert b.app.ecu_state == STATE_LIMP
+    for _ in range(200):
+        out = b.step(30.0)
+        assert b.app.ecu_state == STATE_LIMP
+        assert b.act(out)["Duty"] == 0 and b.act(out)["HBridgeEnable"] == 0
+    assert abs(b.app.pos_pct_q8 - 30 * 256) <= 8  # measurements still run in LIMP
+
+
+def test_tx_schedule_status_10ms_diag_100ms_actuation_last() -> None:
+    b = EcuBench()
+    specs = {b.spec[n].frame_id: b.spec[n] for n in ("ETB_STATUS", "ETB_CONTROL", "ETB_DIAG",
+                                                      "ETB_ACTUATION")}
+    ids = {fid: m.name for fid, m in specs.items()}
+    rx = {fid: E2ERxState() for fid in ids}
+    states = set()
+    for t in range(250):
+        out = b.step(30.0 if t < 120 else 50.0)
+        names = [ids[m.arbitration_id] for m in out]
+        expected = (["ETB_STATUS", "ETB_CONTROL"] if t % 10 == 0 else []) + (
+            ["ETB_DIAG"] if t % 100 == 0 else []) + ["ETB_ACTUATION"]
+        assert names == expected, t
+        for m in out:  # every ECU stream is E2E-valid with consecutive counters
+            layout = specs[m.arbitration_id].e2e
+            assert e2e_check(rx[m.arbitration_id], m.data, layout) == E2E_OK
+        if t % 10 == 0:
+            st_ = b.bus.decode(out[0])
+            assert st_["EcuState"] == b.app.ecu_state
+            assert st_["PositionPct"] == b.app.pos_pct_q8
+            assert st_["DutyCmd"] == b.app.duty_q15
+            states.add(st_["EcuState"])
+    assert states == {STATE_INIT, STATE_RUN}
+
+
+# =========================================================================== fault containment
+def test_raising_block_in_run_leads_to_limp_with_internal_error(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    b = EcuBench()
+    for _ in range(40):
+        out = b.step(20.0, demand=40.0)
+    app = b.node.app
+    assert app.ecu_state == STATE_RUN
+    assert b.act(out)["HBridgeEnable"] == 1 and app.duty_q15 != 0
+
+    def boom(*args: object) -> int:
+        raise ZeroDivisionError("pid exploded")
+
+    monkeypatch.setattr(etb_app, "pid_step", boom)
+    t_fail = b.node.tick_count
+    out = b.step(20.0, demand=40.0)
+    act = b.act(out)
+    assert app.ecu_state == STATE_LIMP
+    assert app.limp_tick == t_fail
+    assert app.dtc.is_set(DTC_INTERNAL)
+    assert app.dtc.records[DTC_INTERNAL].first_tick == t_fail
+    assert not app.dtc.is_set(DTC_WATCHDOG)
+    assert act["Duty"] == 0 and act["HBridgeEnable"] == 0
+    assert b.node.executive.task_errors == 1
+    assert b.node.executive.last_error == "ZeroDivisionError: pid exploded"
+    # LIMP latches; no further block call, so no further error; outputs stay off
+    monkeypatch.undo()
+    for _ in range(30):
+        act = b.act(b.step(20.0, demand=40.0))
+        assert act["Duty"] == 0 and act["HBridgeEnable"] == 0
+    assert app.ecu_state == STATE_LIMP
+    assert b.node.executive.task_errors == 1 and b.node.executive.wdg_trips == 0

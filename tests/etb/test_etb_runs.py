@@ -1,0 +1,179 @@
+"""Whole HIL scenarios: ECU + plant on a real python-can bus, checked against the issue's
+"Done means". Most run on the virtual transport (one process, two threads); the ones marked
+with the unix transport start real OS processes talking over Unix-domain sockets."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hilrun import payloads, run_scenario
+
+from firmware.etb.calibration import build_calibration
+from plant_emulator.etb.params import DEFAULT_ETB
+
+GOLDEN = Path(__file__).resolve().parents[1] / "golden" / "etb_staircase_seed7.log"
+
+
+# ---------------------------------------------------------------- determinism
+def test_lockstep_is_bit_identical_across_runs_and_transports(tmp_path):
+    kw = dict(profile="staircase", duration_s=1.2, seed=7)
+    run_scenario(tmp_path / "a", **kw)
+    run_scenario(tmp_path / "b", **kw)
+    run_scenario(tmp_path / "u", transport="unix", channel="det", **kw)
+    a = payloads(tmp_path / "a" / "frames.log")
+    assert len(a) > 4 * 1200
+    assert a == payloads(tmp_path / "b" / "frames.log")
+    assert a == payloads(tmp_path / "u" / "frames.log")
+    # timestamps are the modelled bus timeline in lockstep, so whole lines repeat too
+    def stamped(run: str) -> list[tuple[str, str]]:  # channel names differ by design
+        lines = (tmp_path / run / "frames.log").read_text().splitlines()
+        return [(ln.split()[0], ln.split()[2]) for ln in lines]
+
+    assert stamped("a") == stamped("b") == stamped("u")
+
+
+def test_golden_trace(tmp_path):
+    """Regenerate on purpose only: python tools/regen_golden.py (and say why in the commit)."""
+    run_scenario(tmp_path / "g", profile="staircase", duration_s=1.2, seed=7)
+    got = payloads(tmp_path / "g" / "frames.log")
+    want = payloads(GOLDEN)
+    assert got == want
+
+
+def test_other_seed_changes_the_trace(tmp_path):
+    run_scenario(tmp_path / "a", profile="step", duration_s=0.5, seed=1)
+    run_scenario(tmp_path / "b", profile="step", duration_s=0.5, seed=2)
+    assert payloads(tmp_path / "a" / "frames.log") != payloads(tmp_path / "b" / "frames.log")
+
+
+# ---------------------------------------------------------------- friction compensation
+@pytest.mark.parametrize("profile", ["sine", "staircase"])
+def test_compensation_cuts_rms_error_and_stick(tmp_path, profile):
+    m = {c: run_scenario(tmp_path / c, profile=profile, duration_s=5.0, seed=3,
+                         compensation=c)[0] for c in ("off", "coulomb", "stribeck")}
+    for c in ("coulomb", "stribeck"):
+        assert m[c]["rms_error_pct"] <= 0.5 * m["off"]["rms_error_pct"], (c, m)
+        assert m[c]["max_stick_ms"] <= 20.0, (c, m[c]["max_stick_ms"])
+    if profile == "sine":  # stick-slip without compensation (per reversal: test below)
+        assert m["off"]["max_stick_ms"] > 100.0
+
+
+def _reversals_with_a_stick(tr: dict, min_ms: int = 20) -> list[bool]:
+    """For each reversal of the 1 Hz sine (0.55, 1.05, ... s): did the plate stand still for
+    >= ``min_ms`` in a stick that overlaps the 400 ms after it? (The uncompensated plate lags;
+    a stick may also span several reversals, the plate skipping a half cycle.)"""
+    still = np.abs(np.diff(tr["pos_pct"])) < 1e-9
+    edges = np.diff(np.concatenate(([0], still.astype(int), [0])))
+    runs = [(a, b) for a, b in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0],
+                                   strict=True) if b - a >= min_ms]
+    n = len(tr["pos_pct"])
+    revs = range(550, n - 400, 500)
+    return [any(a < r + 400 and b > r for a, b in runs) for r in revs]
+
+
+def test_sine_without_compensation_sticks_at_every_reversal(tmp_path):
+    _, off = run_scenario(tmp_path / "off", profile="sine", duration_s=3.5, seed=0,
+                          compensation="off")
+    _, on = run_scenario(tmp_path / "on", profile="sine", duration_s=3.5, seed=0)
+    per_rev_off = _reversals_with_a_stick(off)
+    assert len(per_rev_off) == 6 and all(per_rev_off)
+    assert not any(_reversals_with_a_stick(on))
+
+
+def test_friction_boundary_without_integrator(tmp_path):
+    """P+D loop, no compensation: the plate stops short by Fc / (Kp + k_spring).
+
+    Seed air-bearing, "failure of the proportional term": the stiffness of the loop is the
+    proportional gain plus the part of the spring that the setpoint feed-forward does not
+    cancel (the spring acts on the true position, the feed-forward on the setpoint). The shaper
+    is switched off so the plate creeps quasi-statically into the boundary instead of coasting
+    into it on momentum from the planned-velocity term.
+    """
+    sets = {"pos_i_enable": 0.0, "shaper_enable": 0.0}
+    m, _ = run_scenario(tmp_path / "b", profile="step", duration_s=3.0, seed=0,
+                        compensation="off", sets=sets)
+    cal = build_calibration(sets)
+    fc_a = DEFAULT_ETB.coulomb / DEFAULT_ETB.km  # plant truth, in current units
+    predicted = fc_a / (cal.pid_design.kp_a_pct + cal.values["ff_spring_k_a_pct"])
+    assert m["steady_state_error_pct"] == pytest.approx(predicted, rel=0.2)
+    # and the integrator removes it
+    m_i, _ = run_scenario(tmp_path / "i", profile="step", duration_s=3.0, seed=0,
+                          compensation="off", sets={"shaper_enable": 0.0})
+    assert m_i["steady_state_error_pct"] < 0.5 * predicted
+
+
+# ---------------------------------------------------------------- step response
+@pytest.mark.parametrize("seed", [0, 5])
+def test_step_10_to_80_near_time_optimal(tmp_path, seed):
+    m, _ = run_scenario(tmp_path / "s", profile="step", duration_s=1.5, seed=seed)
+    assert m["step_from_pct"] == 10.0 and m["step_to_pct"] == 80.0
+    assert 30.0 < m["rise_time_bound_ms"] < 70.0
+    assert m["rise_time_ms"] <= 1.5 * m["rise_time_bound_ms"]
+    assert m["overshoot_pct"] <= 5.0
+    assert m["steady_state_error_pct"] <= 0.2
+    assert m["final_state"] == "RUN" and m["dtcs"] == []
+    assert m["bus_load_pct"] <= 50.0
+
+
+# ---------------------------------------------------------------- faults
+def _limp_checks(m, tr, t_last_good_ms):
+    assert m["final_state"] == "LIMP"
+    assert m["limp_entered_ms"] is not None
+    assert m["limp_entered_ms"] - t_last_good_ms <= 10
+    k = int(m["limp_entered_ms"])
+    assert np.all(tr["duty"][k:] == 0.0) and np.all(tr["hbridge"][k:] == 0.0)
+
+
+def test_plant_stop_leads_to_limp(tmp_path):
+    m, tr = run_scenario(tmp_path / "p", profile="sine", duration_s=1.5, seed=1,
+                         faults=["plant-stop@1.0"])
+    _limp_checks(m, tr, 999)
+    assert {d["dtc"] for d in m["dtcs"]} >= {"SENSOR_TIMEOUT"}
+
+
+def test_plant_stop_over_real_processes(tmp_path):
+    m, tr = run_scenario(tmp_path / "p", profile="sine", duration_s=1.5, seed=1,
+                         transport="unix", channel="pstop", faults=["plant-stop@1.0"])
+    _limp_checks(m, tr, 999)
+
+
+def test_sensor_drop_leads_to_limp(tmp_path):
+    m, tr = run_scenario(tmp_path / "d", profile="sine", duration_s=1.5, seed=1,
+                         faults=["sensor-drop:40@0.8"])
+    _limp_checks(m, tr, 799)
+    assert [d["dtc"] for d in m["dtcs"]] == ["SENSOR_TIMEOUT"]
+
+
+@pytest.mark.parametrize("kind,field", [("crc-corrupt", "frames_rejected_crc"),
+                                        ("counter-repeat", "frames_rejected_counter")])
+def test_bad_frames_are_rejected_and_never_used(tmp_path, kind, field):
+    kw = dict(profile="sine", duration_s=1.2, seed=2)
+    ref, tr_ref = run_scenario(tmp_path / "ref", **kw)
+    m, tr = run_scenario(tmp_path / "f", faults=[f"{kind}:6@0.7"], **kw)
+    assert m[field] == 6 and m["frames_rejected"] == 6
+    assert m["final_state"] == "RUN" and m["dtcs"] == []
+    # A used corrupt frame would be a 62 % position jump; a rejected one costs a few stale
+    # ticks at most.
+    assert np.max(np.abs(tr["pos_pct"] - tr_ref["pos_pct"])) < 0.5
+    assert np.max(np.abs(tr["duty"] - tr_ref["duty"])) < 0.2
+    assert ref["frames_rejected"] == 0
+
+
+def test_tps2_offset_gives_plausibility_limp(tmp_path):
+    m, tr = run_scenario(tmp_path / "t", profile="step", duration_s=1.5, seed=1,
+                         faults=["tps2-offset:10@1.0"])
+    assert m["final_state"] == "LIMP"
+    assert [d["dtc"] for d in m["dtcs"]] == ["TPS_PLAUSIBILITY"]
+    assert 1020 <= m["limp_entered_ms"] <= 1025  # 20 ms debounce
+    assert tr["pos_pct"][-1] == pytest.approx(DEFAULT_ETB.limp_home_pct, abs=0.5)
+
+
+def test_ecu_stop_plant_switches_off_and_plate_returns_to_limp_home(tmp_path):
+    m, tr = run_scenario(tmp_path / "e", profile="step", duration_s=1.6, seed=1,
+                         faults=["ecu-stop@1.0"])
+    off = np.nonzero(tr["hbridge"][1000:] == 0.0)[0]
+    assert off.size and off[0] <= 10  # the plant's own 10 ms command timeout
+    assert np.all(tr["duty"][1010:] == 0.0)
+    assert tr["pos_pct"][-1] == pytest.approx(DEFAULT_ETB.limp_home_pct, abs=0.5)

@@ -1,0 +1,116 @@
+"""The command line as a user meets it: bad input, Ctrl-C, and the log with standard tools."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def hil(*args: str, env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=REPO, env=env)
+
+
+def _env(tmp_path: Path, **extra: str) -> dict:
+    env = dict(os.environ, HIL_CAN_DIR=str(tmp_path / "can"))
+    env.update(extra)
+    return env
+
+
+def _children_of(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--profile", "bogus"], "unknown profile 'bogus'"),
+    (["--profile-csv", "MISSING.csv"], "MISSING.csv"),
+    (["--transport", "carrier-pigeon"], "carrier-pigeon"),
+    (["--transport", "socketcan"], "socketcan"),
+    (["--set", "no_such_param=1"], "no_such_param"),
+    (["--set", "pos_bandwidth_hz=abc"], "not a number"),
+    (["--set", "duty_max=7"], "out of range"),
+    (["--set", "pos_bandwidth_hz=0.5", "--set", "pos_phase_margin_deg=30",
+      "--set", "pos_loop_delay_ms=0"], "too slow"),  # refused by the derived build
+    (["--fault", "meteor@1"], "unknown fault"),
+    (["--fault", "crc-corrupt@1"], "needs a value"),
+    (["--mode", "warp"], "unknown mode"),
+    (["--compensation", "magic"], "unknown compensation"),
+])
+def test_bad_input_is_one_clear_line(tmp_path, args, needle):
+    if args[:2] == ["--transport", "socketcan"] and Path("/sys/class/net/vcan0").exists():
+        pytest.skip("this host has vcan0")
+    r = hil("run", "etb", "--duration", "0.1", "--out", str(tmp_path / "o"), *args,
+            env=_env(tmp_path))
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], r.stderr
+
+
+def test_malformed_csv_and_missing_dbc(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t_s,setpoint_pct\n0,10\n0.5,abc\n")
+    r = hil("run", "etb", "--profile-csv", str(bad), "--out", str(tmp_path / "o"),
+            env=_env(tmp_path))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "bad.csv:3" in r.stderr
+    r = hil("run", "etb", "--out", str(tmp_path / "o"),
+            env=_env(tmp_path, HIL_DBC_DIR=str(tmp_path / "nowhere")))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "DBC" in r.stderr
+
+
+def test_csv_profile_runs_and_log_decodes_with_cantools(tmp_path):
+    csv = tmp_path / "p.csv"
+    csv.write_text("t_s,setpoint_pct\n0,10\n0.4,10\n0.6,60\n1.0,60\n")
+    out = tmp_path / "o"
+    r = hil("run", "etb", "--profile-csv", str(csv), "--duration", "1.0", "--transport",
+            "unix", "--channel", "clitest", "--out", str(out), env=_env(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert "rms_error_pct" in r.stdout and str(out) in r.stdout
+    assert (out / "plot.png").stat().st_size > 20_000
+    head = "\n".join((out / "frames.log").read_text().splitlines()[:40]) + "\n"
+    d = subprocess.run([sys.executable, "-m", "cantools", "decode", str(REPO / "dbc/etb.dbc")],
+                       input=head, capture_output=True, text=True, timeout=60)
+    assert d.returncode == 0
+    assert "ETB_SENSORS(" in d.stdout and "Tps1Raw:" in d.stdout
+    assert "THROTTLE_DEMAND(" in d.stdout and "DemandPct: 10.0 %" in d.stdout
+
+
+def test_ctrl_c_stops_everything_and_flushes_the_log(tmp_path):
+    out = tmp_path / "o"
+    p = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", "etb", "--profile", "sine",
+                          "--duration", "120", "--transport", "unix", "--channel", "ctrlc",
+                          "--out", str(out)], cwd=REPO, env=_env(tmp_path),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "frames.log"
+    t_end = time.monotonic() + 60
+    while time.monotonic() < t_end and not (log.exists() and log.stat().st_size > 50_000):
+        time.sleep(0.2)
+    kids = _children_of(p.pid)
+    assert len(kids) == 2
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode != 0 and "interrupted" in err and "Traceback" not in err
+    for k in kids:
+        assert not Path(f"/proc/{k}").exists() or "zombie" in Path(f"/proc/{k}/status").read_text()
+    lines = log.read_text().splitlines()
+    assert len(lines) > 1000
+    assert all(ln.startswith("(") and "#" in ln for ln in lines)  # no torn last line
+    assert (out / "metrics.json").exists()
+    assert not list((tmp_path / "can").glob("**/*.sock"))  # no stale sockets
