@@ -28,6 +28,7 @@ from canlayer.com import AttrBinding, ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError, MessageSpec
 from canlayer.timebase import TICK_US
 from firmware.common.executive import Executive
+from firmware.common.params import ParamSet
 from firmware.common.signals import FwSignal
 from firmware.common.states import STATE_NAMES
 
@@ -40,15 +41,16 @@ class EcuDefinition:
 
     ``app_class(cal, com_rx)`` builds the application; it must expose ``ecu_state``,
     ``limp_tick``, ``dtc`` (a ``DtcMemory``), ``exec_kick``, the executive's task methods and
-    every variable its signal map names. ``build_calibration(overrides)`` returns the integer
-    calibration record (with ``rx_timeout_periods``); ``dtc_info`` maps a DTC bit to
-    ``(name, reason, freeze unit)``.
+    every variable its signal map names. ``params`` is the calibration's ``ParamSet``;
+    ``build_calibration(overrides)`` returns the integer calibration record (with
+    ``rx_timeout_periods``); ``dtc_info`` maps a DTC bit to ``(name, reason, freeze unit)``.
     """
 
     target: str
     node: str
     dbc_files: tuple[str, ...]
     app_class: Callable[..., Any]
+    params: ParamSet
     build_calibration: Callable[..., Any]
     signal_map: Mapping[tuple[str, str], FwSignal]
     dtc_info: Mapping[int, tuple[str, str, str]]

@@ -75,8 +75,11 @@ def main(argv: list[str] | None = None) -> int:
     bd.add_argument("--duty-max", type=float, default=0.9)
     bl = sub.add_parser("busload", help="bus load of a target's DBCs at 1 Mbit/s")
     bl.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
-    pp = sub.add_parser("params", help="list a target's calibration parameters")
+    pp = sub.add_parser("params", help="list a target's calibration parameters, by group")
     pp.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
+    pp.add_argument("--json", action="store_true",
+                    help="print them as a JSON list (name, kind, default, unit, lo, hi, "
+                         "choices, group, doc)")
     args = parser.parse_args(argv)
     try:
         return _dispatch(args, targets)
@@ -122,10 +125,15 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
                   "worst case at 1 Mbit/s")
         return 0
     if args.cmd == "params":
-        from firmware.etb.calibration import PARAMS
+        import shutil
 
-        for p in PARAMS:
-            print(f"{p.name:24s} {p.default:<10g} [{p.lo:g}, {p.hi:g}] {p.unit:8s} {p.doc}")
+        params = targets[args.target].ecu.params
+        if args.json:
+            print(json.dumps(params.to_dict(), indent=2))
+        else:
+            width = max(100, shutil.get_terminal_size((120, 24)).columns)
+            sys.stdout.write(params.format_table(width=width))
+        sys.stdout.flush()  # a closed pipe (`hil params | head`) is seen here, not at exit
         return 0
     return 2
 

@@ -63,7 +63,7 @@ class RunConfig:
         ov = dict(self.sets)
         for opt in t.options:
             value = self.options.get(opt.name, opt.default)
-            ov.setdefault(opt.param, float(opt.choices.index(value)))
+            ov.setdefault(opt.param, value)
         return ov
 
     def parsed_faults(self, target: Target | None = None) -> list[Fault]:
@@ -71,16 +71,15 @@ class RunConfig:
         return [parse_fault(f, kinds) for f in self.faults]
 
 
-def parse_sets(items: list[str]) -> dict[str, float]:
-    out: dict[str, float] = {}
+def parse_sets(items: list[str]) -> dict[str, str]:
+    """``--set NAME=VALUE`` items as ``{NAME: VALUE}`` text: the calibration's typed parser
+    decides what a value means (``friction_mode=coulomb``, ``pos_i_enable=off``, ``1e3``)."""
+    out: dict[str, str] = {}
     for item in items:
         name, sep, value = item.partition("=")
-        if not sep or not name:
+        if not sep or not name.strip():
             raise RunError(f"bad --set {item!r}: expected NAME=VALUE")
-        try:
-            out[name.strip()] = float(value)
-        except ValueError:
-            raise RunError(f"bad --set {item!r}: {value!r} is not a number") from None
+        out[name.strip()] = value.strip()
     return out
 
 

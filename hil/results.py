@@ -39,7 +39,7 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
     tr = load_trace(rundir)
     ecu = _read_json(rundir / "ecu_report.json")
     plant = _read_json(rundir / "plant_report.json")
-    values = target.resolve_calibration(cfg.calibration_overrides(target))
+    values = target.ecu.params.resolve(cfg.calibration_overrides(target))
     own = target.metrics(tr, values, ecu_states(target, spec))
     e, eloop, ploop = ecu["ecu"], ecu["loop"], plant["loop"]
     sim_s = plant["plant"]["ticks"] / 1000.0
@@ -79,13 +79,14 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "transport": cfg.interface,
         "channel": cfg.channel,
         "seed": cfg.seed,
-        **{opt.name: cfg.options.get(opt.name, opt.default) for opt in target.options},
+        **target.option_values(values),
     }
 
 
 def write_plot(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path) -> None:
     tr = load_trace(rundir)
-    opts = ", ".join(f"{o.name} {cfg.options.get(o.name, o.default)}" for o in target.options)
+    values = target.ecu.params.resolve(cfg.calibration_overrides(target))
+    opts = ", ".join(f"{k} {v}" for k, v in target.option_values(values).items())
     title = (f"{target.name.upper()} {cfg.profile_csv or cfg.profile}, {cfg.mode}, "
              f"{cfg.interface}{', ' + opts if opts else ''}, seed {cfg.seed}")
     target.plot(tr, rundir / "plot.png", title, ecu_states(target, spec))

@@ -54,7 +54,6 @@ class Target:
     ``make_profile(name, duration_s, seed)`` and ``load_profile_csv(path, duration_s)`` give the
     per-tick setpoints; ``metrics(trace, values)`` the target's metrics from the plant trace and
     the resolved calibration values; ``plot(trace, path, title)`` draws ``plot.png``;
-    ``resolve_calibration(overrides)`` returns the calibration's physical values.
     """
 
     name: str
@@ -66,11 +65,15 @@ class Target:
     csv_header: str
     make_profile: Callable[[str, float, int], np.ndarray]
     load_profile_csv: Callable[[str, float], np.ndarray]
-    resolve_calibration: Callable[[Mapping[str, Any]], Mapping[str, Any]]
     metrics: Callable[[dict[str, np.ndarray], Mapping[str, Any]], dict]
     plot: Callable[[dict[str, np.ndarray], Path, str], None]
     key_metrics: tuple[str, ...] = ()
     options: tuple[TargetOption, ...] = field(default_factory=tuple)
+
+    def option_values(self, values: Mapping[str, Any]) -> dict[str, str]:
+        """What each target option is in the resolved calibration ``values`` (an explicit
+        ``--set`` of its parameter included), e.g. ``{"compensation": "coulomb"}``."""
+        return {o.name: o.choices[int(values[o.param])] for o in self.options}
 
     def dbc_paths(self) -> list[Path]:
         return [dbc_path(f) for f in self.ecu.dbc_files] + [dbc_path(BENCH_DBC)]

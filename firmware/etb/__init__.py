@@ -8,7 +8,7 @@ and its signal map (``signals.py``).
 from __future__ import annotations
 
 from firmware.etb.app import DTC_INFO, EtbApp
-from firmware.etb.calibration import build_calibration
+from firmware.etb.calibration import PARAMS, build_calibration
 from firmware.etb.signals import SIGNAL_MAP
 from firmware.node import EcuDefinition
 
@@ -17,6 +17,7 @@ ECU = EcuDefinition(
     node="ETB_ECU",
     dbc_files=("etb.dbc",),
     app_class=EtbApp,
+    params=PARAMS,
     build_calibration=build_calibration,
     signal_map=SIGNAL_MAP,
     dtc_info=DTC_INFO,

@@ -1,9 +1,11 @@
 """ETB calibration: every tunable parameter declared once, and the build into integer records.
 
-A parameter is declared with its name, unit, default, allowed range and meaning; the README table
-and ``hil run --set NAME=VALUE`` both come from ``PARAMS``. ``build_calibration`` turns physical
-values into the frozen integer records the blocks use. It runs once before the first tick (on the
-target: when the calibration image is built), so it may use floats; the tick never calls it.
+Every parameter is declared with ``firmware.common.params`` (kind, default, range or
+choices, group, meaning); ``hil params`` and ``hil run --set NAME=VALUE`` both come from
+``PARAMS``, which also holds the cross-parameter rules (TPS band and calibration points,
+Fc <= Fs). ``build_calibration`` turns physical values into the frozen integer records the
+blocks use. It runs once before the first tick (on the target: when the calibration image is
+built), so it may use floats; the tick never calls it.
 
 Identified plant values. The ECU is calibrated as if the throttle body had been identified the
 way the seed paper does it (spring by a quasi-static ramp, Stribeck friction by constant-
@@ -32,97 +34,178 @@ from firmware.common.blocks.friction import FrictionParams
 from firmware.common.blocks.pid import PidParams
 from firmware.common.blocks.shaper import ShaperParams
 from firmware.common.blocks.velocity import VelocityParams
+from firmware.common.params import (
+    CalibrationError,
+    Param,
+    ParamSet,
+    at_most,
+    enum,
+    flag,
+    integer,
+    less_than,
+    not_equal,
+    real,
+    within,
+)
 from firmware.etb.blocks import CurrentPiParams, DualSensorParams, SpringFfParams
 
 T_S = TICK_S
 
 
-@dataclass(frozen=True)
-class Param:
-    name: str
-    unit: str
-    default: float
-    lo: float
-    hi: float
-    doc: str
+PLANT = "plant model"
+POS = "position loop"
+SHAPER = "shaper"
+FF = "feed-forward"
+FRICTION = "friction"
+CURRENT = "current loop"
+SENSORS = "sensors"
+SUPERVISION = "supervision"
 
-
-PARAMS: tuple[Param, ...] = (
-    # identified linear dynamics G_th (current -> position)
-    Param("gth_b", "%/s^2/A", 11611.0, 100.0, 1e6, "G_th gain b (identified)"),
-    Param("gth_a1", "1/s", 4.190, 0.0, 1000.0, "G_th damping coefficient a1 (identified)"),
-    Param("gth_a0", "1/s^2", 41.43, 0.0, 1e5, "G_th stiffness coefficient a0 (identified)"),
-    # position loop design (seed section 3)
-    Param("pos_bandwidth_hz", "Hz", 10.0, 0.5, 40.0,
-          "crossover of the PID loop; the PID zeros cancel the G_th poles (seed: digit lost)"),
-    Param("pos_phase_margin_deg", "deg", 75.0, 30.0, 89.0, "phase margin (seed: 75 deg)"),
-    Param("pos_loop_delay_ms", "ms", 2.0, 0.0, 5.0,
-          "delay the margin budget allows for (ZOH T/2 + current loop); sets the D filter"),
-    Param("pos_i_enable", "-", 1.0, 0.0, 1.0, "0 disables the position integrator (P+D only)"),
-    Param("i_limit_a", "A", 8.0, 0.5, 20.0, "current demand limit (stall current at 0.9 duty)"),
-    # reference shaper
-    Param("shaper_enable", "-", 1.0, 0.0, 1.0, "1 shapes the setpoint into a feasible motion"),
-    Param("shaper_vmax_pct_s", "%/s", 1100.0, 10.0, 5000.0, "reference speed limit"),
-    Param("shaper_acc_pct_s2", "%/s^2", 45000.0, 100.0, 1e6, "reference acceleration at rest"),
-    Param("shaper_dec_pct_s2", "%/s^2", 38000.0, 100.0, 1e6,
-          "reference braking limit (below the plant's capability: keeps overshoot < 5 %)"),
-    # feed-forwards
-    Param("ff_spring_k_a_pct", "A/%", 0.003568, 0.0, 0.1, "return spring stiffness"),
-    Param("ff_preload_a", "A", 1.034, 0.0, 5.0, "spring preload at limp-home"),
-    Param("ff_limp_home_pct", "%", 8.0, 0.0, 30.0, "limp-home position"),
-    Param("ff_dynamic_enable", "-", 0.0, 0.0, 1.0,
-          "1 feeds J*a + B*v of the reference forward (off: the seed's PID + compensator)"),
-    # friction compensator
-    Param("friction_mode", "-", 2.0, 0.0, 2.0, "0 off, 1 Coulomb Fc*sign(v), 2 full Stribeck"),
-    Param("friction_fc_a", "A", 0.7415, 0.0, 5.0, "Coulomb friction Fc"),
-    Param("friction_fs_a", "A", 0.964, 0.0, 5.0, "static friction Fs"),
-    Param("friction_vs_pct_s", "%/s", 0.7, 0.01, 100.0, "Stribeck velocity vs"),
-    Param("friction_v_db_pct_s", "%/s", 20.0, 0.0, 500.0,
-          "velocity dead band (3 sigma of the estimate's noise)"),
-    Param("friction_e_db_pct", "%", 0.1, 0.0, 10.0, "error dead band for the breakaway direction"),
-    Param("vel_fric_tau_ms", "ms", 10.0, 0.5, 100.0, "filter of the friction velocity estimate"),
-    # current loop
-    Param("motor_r_ohm", "ohm", 1.5, 0.1, 20.0, "armature resistance (identified)"),
-    Param("motor_l_mh", "mH", 1.5, 0.01, 50.0, "armature inductance (identified)"),
-    Param("motor_kemf_v_pct_s", "V/(%/s)", 0.006016, 0.0, 0.1, "back-EMF constant"),
-    Param("cur_pole", "-", 0.5, 0.0, 0.95,
-          "closed-loop pole of the current loop (z); 0.5 leaves margin for one tick of delay"),
-    Param("duty_max", "-", 0.9, 0.1, 1.0, "H-bridge duty limit (rusEFI caps at 90 %)"),
-    # dual TPS
-    Param("tps1_count_0", "count", 409.5, 0.0, 4095.0, "TPS1 count at 0 % (0.5 V of 5 V)"),
-    Param("tps1_count_100", "count", 3685.5, 0.0, 4095.0, "TPS1 count at 100 % (4.5 V)"),
-    Param("tps2_count_0", "count", 3685.5, 0.0, 4095.0, "TPS2 count at 0 % (falling)"),
-    Param("tps2_count_100", "count", 409.5, 0.0, 4095.0, "TPS2 count at 100 %"),
-    Param("tps_range_lo", "count", 205.0, 0.0, 4095.0, "below: short to ground (0.25 V)"),
-    Param("tps_range_hi", "count", 3890.0, 0.0, 4095.0, "above: short to supply (4.75 V)"),
-    Param("tps_plaus_pct", "%", 5.0, 0.5, 50.0, "TPS1/TPS2 disagreement limit (rusEFI: 5 %)"),
-    Param("tps_plaus_ms", "ms", 20.0, 1.0, 1000.0, "disagreement debounce time"),
-    # supervision
-    Param("rx_timeout_periods", "-", 10.0, 2.0, 100.0,
-          "cycle times without a valid frame before a received message times out (opendbc: 10)"),
-    Param("init_valid_ms", "ms", 20.0, 1.0, 1000.0, "valid inputs needed to leave INIT"),
+_DECLARATIONS: tuple[Param, ...] = (
+    # ---------------------------------------------------------------- identified G_th
+    real("gth_b", "%/s^2/A", 11611.0, 100.0, 1e6, PLANT,
+         "G_th = b / (s^2 + a1 s + a0) (current -> position): gain b = Km/J * 100/(pi/2) "
+         "= 0.383/0.0021 * 63.66 (DV-E5 J and Km, 100 % = 90 deg). Sets Kd = wc/b of the "
+         "position PID and J = 1/b of the inertia feed-forward."),
+    real("gth_a1", "1/s", 4.190, 0.0, 1000.0, PLANT,
+         "G_th damping coefficient a1 = B/J = 0.0088/0.0021 (DV-E5 viscous friction and "
+         "inertia). Sets Kp = Kd a1 and B = a1/b of the inertia feed-forward."),
+    real("gth_a0", "1/s^2", 41.43, 0.0, 1e5, PLANT,
+         "G_th stiffness coefficient a0 = k/J = 0.087/0.0021 (DV-E5 return spring and "
+         "inertia). Sets Ki = Kd a0."),
+    # ---------------------------------------------------------------- position loop
+    real("pos_bandwidth_hz", "Hz", 10.0, 0.5, 40.0, POS,
+         "Crossover fc of the position loop; the PID's two zeros cancel the G_th poles, so "
+         "L = Kd b / s and Kd = 2 pi fc / b (seed section 3; its digit is lost, 10 Hz "
+         "assumed)."),
+    real("pos_phase_margin_deg", "deg", 75.0, 30.0, 89.0, POS,
+         "Phase margin PM of the position loop (seed: 75 deg). The derivative filter gets "
+         "what the delay leaves: atan(wc tau_f) = 90 deg - PM - wc t_d."),
+    real("pos_loop_delay_ms", "ms", 2.0, 0.0, 5.0, POS,
+         "Delay t_d the margin budget allows for (ZOH T/2 plus the current loop); with PM it "
+         "sets the derivative filter tau_f."),
+    flag("pos_i_enable", 1, POS,
+         "Position integrator Ki = Kd a0 on; 0 leaves the P+D loop of the seed's "
+         "'failure of the proportional term' experiment (a friction boundary remains)."),
+    real("i_limit_a", "A", 8.0, 0.5, 20.0, POS,
+         "Current demand limit of the PID output (anti-windup saturation): the stall current "
+         "at the duty limit, 0.9 * 13.5 V / 1.5 ohm = 8.1 A."),
+    # ---------------------------------------------------------------- reference shaper
+    flag("shaper_enable", 1, SHAPER,
+         "Square-root shaper turns the demand into a feasible reference r, v_ref, a_ref; "
+         "0 feeds the raw demand to the loop (v_ref = a_ref = 0)."),
+    real("shaper_vmax_pct_s", "%/s", 1100.0, 10.0, 5000.0, SHAPER,
+         "Reference speed limit; about 60 % of the plate's no-load speed at the duty limit "
+         "(Km 0.9 Vbat/R / (Km Kb/R + B) = 29 rad/s = 1850 %/s), leaving headroom for "
+         "feedback."),
+    real("shaper_acc_pct_s2", "%/s^2", 45000.0, 100.0, 1e6, SHAPER,
+         "Reference acceleration from rest; about half of b * i_limit_a = 92900 %/s^2, the "
+         "rest is left for spring, preload, friction and feedback."),
+    real("shaper_dec_pct_s2", "%/s^2", 38000.0, 100.0, 1e6, SHAPER,
+         "Reference braking limit; below the plant's capability so the overshoot of a step "
+         "stays under 5 %."),
+    # ---------------------------------------------------------------- feed-forwards
+    real("ff_spring_k_a_pct", "A/%", 0.003568, 0.0, 0.1, FF,
+         "Return spring stiffness in current units: k/Km * (pi/2)/100 = 0.087/0.383 * "
+         "0.0157 (DV-E5); applied to the reference about limp-home."),
+    real("ff_preload_a", "A", 1.034, 0.0, 5.0, FF,
+         "Spring preload at limp-home: 0.396 N m / Km (DV-E5); its sign flips across "
+         "limp-home with a 0.25 % ramp."),
+    real("ff_limp_home_pct", "%", 8.0, 0.0, 30.0, FF,
+         "Limp-home position (spring neutral), 8 % = 7.2 deg of a 90 deg body (typical "
+         "6..10 deg)."),
+    flag("ff_dynamic_enable", 0, FF,
+         "Feeds J a_ref + B v_ref = (a_ref + a1 v_ref)/b of the reference forward; off by "
+         "default, so the loop is the seed's PID plus friction compensator."),
+    # ---------------------------------------------------------------- friction compensator
+    enum("friction_mode", ("off", "coulomb", "stribeck"), "stribeck", FRICTION,
+         "Friction compensator: off; coulomb Fc sign(v); stribeck sign(v) (Fc + (Fs - Fc) "
+         "exp(-(v/vs)^2)) from a 33-point table. `hil run --compensation` sets it too "
+         "(an explicit --set friction_mode wins)."),
+    real("friction_fc_a", "A", 0.7415, 0.0, 5.0, FRICTION,
+         "Coulomb friction Fc in current units: 0.284 N m / Km (DV-E5)."),
+    real("friction_fs_a", "A", 0.964, 0.0, 5.0, FRICTION,
+         "Static (breakaway) friction Fs = 1.3 Fc (seed's identified Fs/Fc = .45/.35); at "
+         "least friction_fc_a."),
+    real("friction_vs_pct_s", "%/s", 0.7, 0.01, 100.0, FRICTION,
+         "Stribeck velocity vs (seed alpha = [.45, .35, .7], unit lost; read as %/s). The "
+         "table spans 3 vs, where exp(-(v/vs)^2) < 1e-4."),
+    real("friction_v_db_pct_s", "%/s", 20.0, 0.0, 500.0, FRICTION,
+         "Velocity dead band: below it the direction comes from v_ref, then from the error; "
+         "3 sigma of the noise of the vel_fric_tau_ms-filtered velocity estimate."),
+    real("friction_e_db_pct", "%", 0.1, 0.0, 10.0, FRICTION,
+         "Position-error dead band for the breakaway direction at rest (about 3 TPS "
+         "counts); inside it no compensation."),
+    real("vel_fric_tau_ms", "ms", 10.0, 0.5, 100.0, FRICTION,
+         "Time constant of the first-order filter on position differences feeding the "
+         "compensator: alpha = T/(tau + T) in Q15; a filter so slow that alpha leaves the "
+         "filter's exact region is refused."),
+    # ---------------------------------------------------------------- current loop
+    real("motor_r_ohm", "ohm", 1.5, 0.1, 20.0, CURRENT,
+         "Armature resistance R incl. the bridge (identified; DV-E5 1.5 ohm). With L it "
+         "sets the cancelled pole a = exp(-T R/L)."),
+    real("motor_l_mh", "mH", 1.5, 0.01, 50.0, CURRENT,
+         "Armature inductance L (identified; DV-E5 1.5 mH, L/R = 1 ms)."),
+    real("motor_kemf_v_pct_s", "V/(%/s)", 0.006016, 0.0, 0.1, CURRENT,
+         "Back-EMF constant for the v_ref feed-forward: Kb * (pi/2)/100 = 0.383 * 0.0157 "
+         "(DV-E5 Kb = Km)."),
+    real("cur_pole", "-", 0.5, 0.0, 0.95, CURRENT,
+         "Closed-loop pole z of the current PI (zero on the armature pole): Kp = (1 - z) R / "
+         "(1 - a); 0.5 leaves margin for one tick of transport delay in realtime mode."),
+    real("duty_max", "-", 0.9, 0.1, 1.0, CURRENT,
+         "H-bridge duty limit, as a fraction of full duty (rusEFI caps at 90 %)."),
+    # ---------------------------------------------------------------- dual TPS
+    real("tps1_count_0", "count", 409.5, 0.0, 4095.0, SENSORS,
+         "TPS1 count at 0 % (rising): 0.5 V / 5 V * 4095 (usual 0.5..4.5 V pot band). A "
+         "calibration point, so half counts are meaningful; inside [tps_range_lo, "
+         "tps_range_hi]."),
+    real("tps1_count_100", "count", 3685.5, 0.0, 4095.0, SENSORS,
+         "TPS1 count at 100 %: 4.5 V / 5 V * 4095; must differ from tps1_count_0 (gain = "
+         "100 % / (count_100 - count_0))."),
+    real("tps2_count_0", "count", 3685.5, 0.0, 4095.0, SENSORS,
+         "TPS2 count at 0 % (falling, opposite slope for the plausibility check): 4.5 V."),
+    real("tps2_count_100", "count", 409.5, 0.0, 4095.0, SENSORS,
+         "TPS2 count at 100 %: 0.5 V; must differ from tps2_count_0."),
+    integer("tps_range_lo", "count", 205, 0, 4095, SENSORS,
+            "Lowest valid count, 0.25 V / 5 V * 4095 = 204.75; below it a short to ground or "
+            "an open wire (DTC)."),
+    integer("tps_range_hi", "count", 3890, 0, 4095, SENSORS,
+            "Highest valid count, 4.75 V / 5 V * 4095 = 3890.25; above it a short to supply "
+            "(DTC)."),
+    real("tps_plaus_pct", "%", 5.0, 0.5, 50.0, SENSORS,
+         "TPS1/TPS2 disagreement limit (rusEFI: 5 %); longer than tps_plaus_ms goes to LIMP "
+         "with TPS_PLAUSIBILITY."),
+    integer("tps_plaus_ms", "ms", 20, 1, 1000, SENSORS,
+            "Disagreement debounce: TPS_PLAUSIBILITY is set after more than this many 1 ms "
+            "ticks of disagreement in a row."),
+    # ---------------------------------------------------------------- supervision
+    integer("rx_timeout_periods", "-", 10, 2, 100, SUPERVISION,
+            "A received message times out after this many of its cycle times without an "
+            "accepted frame (opendbc: 10), e.g. 10 ms for the 1 ms frames."),
+    integer("init_valid_ms", "ms", 20, 1, 1000, SUPERVISION,
+            "Time of valid inputs needed to leave INIT for RUN."),
 )
 
-PARAM_BY_NAME = {p.name: p for p in PARAMS}
+PARAMS = ParamSet(
+    _DECLARATIONS,
+    rules=(
+        less_than("tps_range_lo", "tps_range_hi"),
+        not_equal("tps1_count_0", "tps1_count_100", "equal counts give TPS1 no slope"),
+        not_equal("tps2_count_0", "tps2_count_100", "equal counts give TPS2 no slope"),
+        *(within(n, "tps_range_lo", "tps_range_hi", "a calibration point must be a valid count")
+          for n in ("tps1_count_0", "tps1_count_100", "tps2_count_0", "tps2_count_100")),
+        at_most("friction_fc_a", "friction_fs_a", "static friction is at least Coulomb"),
+    ),
+)
 
 
-class CalibrationError(ValueError):
-    pass
+def resolve(overrides: Mapping[str, object] | None = None) -> dict[str, float | int]:
+    """Physical calibration values: defaults with ``overrides`` parsed, typed and checked.
 
-
-def resolve(overrides: Mapping[str, float] | None = None) -> dict[str, float]:
-    """Physical calibration values: defaults with ``overrides`` applied and range-checked."""
-    values = {p.name: p.default for p in PARAMS}
-    for name, value in (overrides or {}).items():
-        p = PARAM_BY_NAME.get(name)
-        if p is None:
-            raise CalibrationError(f"unknown calibration parameter {name!r}")
-        if not (p.lo <= value <= p.hi) or math.isnan(value):
-            raise CalibrationError(
-                f"{name}={value:g} out of range [{p.lo:g}, {p.hi:g}] {p.unit}".rstrip()
-            )
-        values[name] = float(value)
-    return values
+    Values may be numbers or strings (``--set NAME=VALUE`` passes the text); flags resolve to
+    0/1, ``friction_mode`` to its index, ``int`` parameters to ``int``, the rest to ``float``.
+    """
+    return PARAMS.resolve(overrides)
 
 
 def q(value: float, frac_bits: int) -> int:
@@ -151,7 +234,7 @@ class PidDesign:
     d_filter_tau_s: float
 
 
-def design_pid(v: Mapping[str, float]) -> PidDesign:
+def design_pid(v: Mapping[str, float | int]) -> PidDesign:
     """PID whose two zeros cancel the poles of ``G_th`` (seed section 3).
 
     ``C(s) = Kd (s^2 + a1 s + a0) / s`` makes the loop ``L = Kd b / s`` times the derivative
@@ -169,7 +252,7 @@ def design_pid(v: Mapping[str, float]) -> PidDesign:
 
 @dataclass(frozen=True)
 class EtbCal:
-    values: Mapping[str, float]
+    values: Mapping[str, float | int]
     pid_design: PidDesign
     vel_d: VelocityParams
     vel_fric: VelocityParams
@@ -200,7 +283,7 @@ def _stribeck_table(vs_pct_s: float) -> tuple[int, tuple[int, ...]]:
     return dx_log2, tab
 
 
-def build_calibration(overrides: Mapping[str, float] | None = None) -> EtbCal:
+def build_calibration(overrides: Mapping[str, object] | None = None) -> EtbCal:
     v = resolve(overrides)
     d = design_pid(v)
     i_lim = q(v["i_limit_a"], 10)
@@ -277,6 +360,6 @@ def build_calibration(overrides: Mapping[str, float] | None = None) -> EtbCal:
         friction=friction,
         tps=tps,
         i_limit_q10=i_lim,
-        rx_timeout_periods=q(v["rx_timeout_periods"], 0),
+        rx_timeout_periods=int(v["rx_timeout_periods"]),
         init_valid_ticks=q(v["init_valid_ms"], 0),
     )

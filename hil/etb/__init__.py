@@ -5,7 +5,6 @@ metrics (``metrics.py``), plot (``plot.py``)."""
 from __future__ import annotations
 
 from firmware.etb import ECU
-from firmware.etb.calibration import resolve
 from hil.etb.metrics import etb_metrics
 from hil.etb.plot import plot_run
 from hil.etb.profiles import CSV_HEADER, PROFILES, load_profile_csv, make_profile
@@ -22,7 +21,6 @@ TARGET = Target(
     csv_header=CSV_HEADER,
     make_profile=make_profile,
     load_profile_csv=load_profile_csv,
-    resolve_calibration=resolve,
     metrics=etb_metrics,
     plot=plot_run,
     key_metrics=("rms_error_pct", "max_abs_error_pct", "rise_time_ms", "rise_time_bound_ms",
