@@ -59,9 +59,11 @@ def dbc_dir() -> Path:
     return Path(directory) if directory else DBC_DIR_DEFAULT
 
 
-def dbc_path(name: str) -> Path:
-    """Path of the DBC file ``name`` (e.g. ``etb.dbc``) in :func:`dbc_dir`."""
-    return dbc_dir() / name
+def dbc_path(name: str | os.PathLike[str]) -> Path:
+    """Path of the DBC file ``name`` (e.g. ``etb.dbc``) in :func:`dbc_dir`; an absolute path
+    (a target defined outside the repository) is taken as it is."""
+    p = Path(name)
+    return p if p.is_absolute() else dbc_dir() / p
 
 
 def load_database(path: str | os.PathLike[str]) -> Database:

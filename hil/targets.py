@@ -8,7 +8,8 @@ table and the node protocols; nothing else in the platform names a target.
 
 Built-in targets are listed in ``BUILTIN``. More can be added without touching the platform:
 ``HIL_TARGETS=package.module[:ATTR],...`` names modules whose ``TARGET`` (or ``ATTR``) is a
-:class:`Target`; child processes inherit the variable. The tests define a dummy target that way.
+:class:`Target`; child processes inherit the variable (the test suite runs a test-only target
+that way).
 """
 
 from __future__ import annotations
