@@ -17,6 +17,7 @@ from pathlib import Path
 import can
 
 from canlayer.busload import frame_bits
+from canlayer.timebase import TICK_S
 
 BITRATE = 1_000_000
 
@@ -38,7 +39,7 @@ class FrameLog:
 
     def _stamp(self, msg: can.Message, k: int, is_rx: bool) -> None:
         if self.lockstep:
-            t = max(self._t_free_s, k / 1000.0)
+            t = max(self._t_free_s, k * TICK_S)
             self._t_free_s = t + _frame_time_s(msg.dlc, msg.is_extended_id)
         else:
             t = msg.timestamp if msg.timestamp else time.time()

@@ -20,6 +20,7 @@ import numpy as np
 
 from canlayer.busload import bus_load_from_frames
 from canlayer.framelog import FrameLog
+from canlayer.timebase import TICK_S
 from firmware.node import make_ecu
 from hil.config import RunConfig
 from hil.drivers import run_ecu_lockstep, run_ecu_realtime, run_plant
@@ -56,7 +57,7 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event,
 
     def show(k: int, n: int) -> None:
         if progress:
-            print(f"  {k / 1000:7.2f} / {n / 1000:.2f} s simulated, "
+            print(f"  {k * TICK_S:7.2f} / {n * TICK_S:.2f} s simulated, "
                   f"{time.monotonic() - t0:6.1f} s wall", file=sys.stderr, flush=True)
 
     try:

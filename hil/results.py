@@ -14,6 +14,7 @@ import numpy as np
 
 from canlayer.busload import bus_load_from_dbc
 from canlayer.dbc import BusSpec
+from canlayer.timebase import TICK_S
 from hil.config import RunConfig, RunError
 from hil.targets import Target
 
@@ -42,7 +43,7 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
     values = target.ecu.params.resolve(cfg.calibration_overrides(target))
     own = target.metrics(tr, values, ecu_states(target, spec))
     e, eloop, ploop = ecu["ecu"], ecu["loop"], plant["loop"]
-    sim_s = plant["plant"]["ticks"] / 1000.0
+    sim_s = plant["plant"]["ticks"] * TICK_S
     measured = plant.get("bus_load_measured") or {}
     dbc_load = bus_load_from_dbc(spec, lockstep=cfg.lockstep)
     return {

@@ -47,36 +47,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from canlayer.codec import FrameLayout  # noqa: E402
 from canlayer.dbc import BusSpec  # noqa: E402
 from canlayer.framelog import FrameLog  # noqa: E402
-from firmware.node import EcuNode, make_ecu  # noqa: E402
+from firmware.node import EcuNode  # noqa: E402
+from hil.inprocess import build, run_loop  # noqa: E402
 from hil.targets import get_target  # noqa: E402
 from plant_emulator.node import PlantNode  # noqa: E402
 
 TARGET = get_target("etb")
 
 
-def build(spec: BusSpec, profile: str, duration_s: float,
-          seed: int = 0) -> tuple[EcuNode, PlantNode]:
-    setpoints = TARGET.make_profile(profile, duration_s, seed)
-    ecu = make_ecu(TARGET.ecu, spec)
-    bench = TARGET.plant.make_bench(spec, setpoints, seed)
-    plant = PlantNode(TARGET.plant, spec, bench, setpoints, [], lockstep=True)
-    return ecu, plant
-
-
-def run_loop(ecu: EcuNode, plant: PlantNode, log: FrameLog | None = None) -> int:
-    """The lockstep loop without a bus; returns the number of ticks run."""
-    n = plant.n_ticks
-    for k in range(n):
-        for m in plant.tx_frames(k):
-            if log is not None:
-                log.tx(m, k)
-            if ecu.on_frame(m):
-                for o in ecu.tick():
-                    if log is not None:
-                        log.rx(o, k)
-                    plant.on_frame(o, k)
-        plant.integrate(k)
-    return n
+def build_etb(spec: BusSpec, profile: str, duration_s: float,
+              seed: int = 0) -> tuple[EcuNode, PlantNode]:
+    return build(TARGET, profile, duration_s, seed)
 
 
 # ---------------------------------------------------------------------------- timing split
@@ -111,7 +92,7 @@ def split_pass(frames: BusSpec, profile: str, duration_s: float,
                log: FrameLog | None) -> dict[str, dict[str, float]]:
     """Per-phase µs per tick. Codec and ``can.Message`` time is taken out of the phase it
     occurs in, so every category is exclusive; the ECU firmware tick is ``executive.tick()``."""
-    ecu, plant = build(frames, profile, duration_s)
+    ecu, plant = build_etb(frames, profile, duration_s)
     names = ("ecu_firmware_tick", "ecu_adapter", "plant_physics", "plant_trace",
              "plant_adapter", "codec_encode", "codec_decode", "can_message", "frame_log")
     acc = {n: Acc() for n in names}
@@ -178,7 +159,7 @@ def clean_pass(frames: BusSpec, profile: str, duration_s: float, repeat: int,
     """Best-of-``repeat`` µs per tick of the uninstrumented loop."""
     best = float("inf")
     for _ in range(repeat):
-        ecu, plant = build(frames, profile, duration_s)
+        ecu, plant = build_etb(frames, profile, duration_s)
         with tempfile.TemporaryDirectory() as tmp:
             log = FrameLog(Path(tmp) / "frames.log", "prof", True) if framelog else None
             t0 = time.perf_counter_ns()
@@ -192,7 +173,7 @@ def clean_pass(frames: BusSpec, profile: str, duration_s: float, repeat: int,
 
 def profile_pass(frames: BusSpec, profile: str, duration_s: float, top: int,
                  framelog: bool) -> tuple[str, str]:
-    ecu, plant = build(frames, profile, duration_s)
+    ecu, plant = build_etb(frames, profile, duration_s)
     with tempfile.TemporaryDirectory() as tmp:
         log = FrameLog(Path(tmp) / "frames.log", "prof", True) if framelog else None
         pr = cProfile.Profile()

@@ -21,7 +21,8 @@ from __future__ import annotations
 
 from canlayer.com import ComRx
 from firmware.common.blocks.feedforward import inertia_ff
-from firmware.common.blocks.friction import friction_comp
+from firmware.common.blocks.filters import lowpass_init, lowpass_out
+from firmware.common.blocks.friction import friction_comp, plate_velocity_step
 from firmware.common.blocks.pid import PidState, pid_step
 from firmware.common.blocks.shaper import ShaperState, shaper_reset, shaper_step
 from firmware.common.blocks.velocity import VelocityState, velocity_step
@@ -96,6 +97,7 @@ class EtbApp:
         self.s_tps = DualSensorState()
         self.s_vel_d = VelocityState()
         self.s_vel_f = VelocityState()
+        self.s_v_plan = lowpass_init(0)  # planned plate velocity (friction compensator)
         self.s_shaper = ShaperState()
         self.s_pid = PidState()
         self.s_cur = CurrentPiState()
@@ -208,6 +210,7 @@ class EtbApp:
         """Bumpless start: reference at the measured position, integrators empty."""
         shaper_reset(self.s_shaper, self.pos_pct_q8)
         self.s_pid.int_q26 = 0
+        self.s_v_plan = lowpass_init(0)
         current_pi_reset(self.s_cur)
         self.sat_dir = 0
 
@@ -222,21 +225,24 @@ class EtbApp:
         self.i_cmd_a_q10 = 0
         self.ref_pct_q8 = self.pos_pct_q8
         # keep the velocity estimates warm so a restart is bumpless
-        velocity_step(self.cal.vel_d, self.s_vel_d, self.pos_pct_q8)
-        velocity_step(self.cal.vel_fric, self.s_vel_f, self.pos_pct_q8)
+        fresh = self._sensors.fresh
+        velocity_step(self.cal.vel_d, self.s_vel_d, self.pos_pct_q8, fresh)
+        velocity_step(self.cal.vel_fric, self.s_vel_f, self.pos_pct_q8, fresh)
 
     def _control(self) -> None:
         cal = self.cal
         pos = self.pos_pct_q8
         r, v_ref, a_ref = shaper_step(cal.shaper, self.s_shaper, self.demand_pct_q8)
         self.ref_pct_q8 = r
-        v_d = velocity_step(cal.vel_d, self.s_vel_d, pos)
-        v_f = velocity_step(cal.vel_fric, self.s_vel_f, pos)
+        fresh = self._sensors.fresh  # False: pos is a held sample (rejected/late frame)
+        v_d = velocity_step(cal.vel_d, self.s_vel_d, pos, fresh)
+        v_f = velocity_step(cal.vel_fric, self.s_vel_f, pos, fresh)
         e = r - pos
         i_ff = spring_ff(cal.spring, r)
         if cal.ff_dynamic_enable:
             i_ff += inertia_ff(cal.inertia, v_ref, a_ref)
-        i_fric = friction_comp(cal.friction, v_f, v_ref, e)
+        self.s_v_plan = plate_velocity_step(cal.friction, self.s_v_plan, v_ref)
+        i_fric = friction_comp(cal.friction, v_f, v_ref, e, lowpass_out(self.s_v_plan))
         i_pid = pid_step(cal.pid, self.s_pid, e, v_ref, v_d, self.sat_dir)
         lim = cal.i_limit_q10
         i_raw = i_pid + i_ff + i_fric

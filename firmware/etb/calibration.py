@@ -10,12 +10,12 @@ built), so it may use floats; the tick never calls it.
 Identified plant values. The ECU is calibrated as if the throttle body had been identified the
 way the seed paper does it (spring by a quasi-static ramp, Stribeck friction by constant-
 acceleration runs, ``G_th`` from a frequency response). Since the emulated body is the Bosch
-DV-E5-class model of ``plant_emulator.etb_params``, the identified numbers are that model's
+DV-E5-class model of ``plant_emulator.etb.params``, the identified numbers are that model's
 nominal values in the seed's current units (A, % of travel, s); 100 % of travel = 90 deg:
 
-* ``G_th = b / (s^2 + a1 s + a0)`` with ``b = Km / J * 100/(pi/2) = 11611 %/s^2/A``,
-  ``a1 = B/J = 4.190 1/s`` and ``a0 = k/J = 41.43 1/s^2`` (J 0.0021 kg m^2, B 0.0088 N m s/rad,
-  Km 0.383 N m/A, k 0.087 N m/rad);
+* ``G_th = b / (s^2 + a1 s + a0)`` with ``b = Km / J * 100/(pi/2) = 7214 %/s^2/A``,
+  ``a1 = B/J = 2.604 1/s`` and ``a0 = k/J = 25.74 1/s^2`` (J 3.38e-3 kg m^2 = plate 2.1e-3 +
+  20^2 * rotor 3.2e-6 [Loh et al. 2013], B 0.0088 N m s/rad, Km 0.383 N m/A, k 0.087 N m/rad);
 * preload ``0.396 N m / Km = 1.034 A``; Coulomb ``0.284 / Km = 0.742 A``; static
   ``1.3 * Fc = 0.964 A``; Stribeck velocity 0.7 %/s (seed alpha = [.45, .35, .7], digits lost);
 * armature R 1.5 ohm, L 1.5 mH, back-EMF ``Kb * 100/(pi/2)``: 0.006016 V/(%/s).
@@ -63,16 +63,17 @@ SUPERVISION = "supervision"
 
 _DECLARATIONS: tuple[Param, ...] = (
     # ---------------------------------------------------------------- identified G_th
-    real("gth_b", "%/s^2/A", 11611.0, 100.0, 1e6, PLANT,
+    real("gth_b", "%/s^2/A", 7214.0, 100.0, 1e6, PLANT,
          "G_th = b / (s^2 + a1 s + a0) (current -> position): gain b = Km/J * 100/(pi/2) "
-         "= 0.383/0.0021 * 63.66 (DV-E5 J and Km, 100 % = 90 deg). Sets Kd = wc/b of the "
-         "position PID and J = 1/b of the inertia feed-forward."),
-    real("gth_a1", "1/s", 4.190, 0.0, 1000.0, PLANT,
-         "G_th damping coefficient a1 = B/J = 0.0088/0.0021 (DV-E5 viscous friction and "
-         "inertia). Sets Kp = Kd a1 and B = a1/b of the inertia feed-forward."),
-    real("gth_a0", "1/s^2", 41.43, 0.0, 1e5, PLANT,
-         "G_th stiffness coefficient a0 = k/J = 0.087/0.0021 (DV-E5 return spring and "
-         "inertia). Sets Ki = Kd a0."),
+         "= 0.383/3.38e-3 * 63.66 (DV-E5 Km; J = plate 2.1e-3 + 20^2 rotor 3.2e-6 kg m^2, "
+         "Loh et al. 2013; 100 % = 90 deg). Sets Kd = wc/b of the position PID and J = 1/b "
+         "of the inertia feed-forward."),
+    real("gth_a1", "1/s", 2.604, 0.0, 1000.0, PLANT,
+         "G_th damping coefficient a1 = B/J = 0.0088/3.38e-3 (DV-E5 viscous friction). Sets "
+         "Kp = Kd a1 and B = a1/b of the inertia feed-forward."),
+    real("gth_a0", "1/s^2", 25.74, 0.0, 1e5, PLANT,
+         "G_th stiffness coefficient a0 = k/J = 0.087/3.38e-3 (DV-E5 return spring). Sets "
+         "Ki = Kd a0."),
     # ---------------------------------------------------------------- position loop
     real("pos_bandwidth_hz", "Hz", 10.0, 0.5, 40.0, POS,
          "Crossover fc of the position loop; the PID's two zeros cancel the G_th poles, so "
@@ -95,15 +96,18 @@ _DECLARATIONS: tuple[Param, ...] = (
          "Square-root shaper turns the demand into a feasible reference r, v_ref, a_ref; "
          "0 feeds the raw demand to the loop (v_ref = a_ref = 0)."),
     real("shaper_vmax_pct_s", "%/s", 1100.0, 10.0, 5000.0, SHAPER,
-         "Reference speed limit; about 60 % of the plate's no-load speed at the duty limit "
-         "(Km 0.9 Vbat/R / (Km Kb/R + B) = 29 rad/s = 1850 %/s), leaving headroom for "
-         "feedback."),
-    real("shaper_acc_pct_s2", "%/s^2", 45000.0, 100.0, 1e6, SHAPER,
-         "Reference acceleration from rest; about half of b * i_limit_a = 92900 %/s^2, the "
-         "rest is left for spring, preload, friction and feedback."),
-    real("shaper_dec_pct_s2", "%/s^2", 38000.0, 100.0, 1e6, SHAPER,
-         "Reference braking limit; below the plant's capability so the overshoot of a step "
-         "stays under 5 %."),
+         "Reference speed limit. The plate's free speed at 0.9 duty is about 1400 %/s against "
+         "spring and friction (1850 %/s unloaded, Km 0.9 Vbat/R / (Km Kb/R + B)); 1100 %/s "
+         "leaves about 2 V of the 12.15 V for the current loop. Independent of J."),
+    real("shaper_acc_pct_s2", "%/s^2", 40000.0, 100.0, 1e6, SHAPER,
+         "Reference acceleration. The motor at i_limit_a from rest, spring and friction "
+         "against, gives b (8 - 1.29 - 0.74) = 43,000 %/s^2 at 80 % (44,900 at 10 %); 40,000 "
+         "keeps 0.4 A for the loop. Back-EMF cuts the drive at speed, so the end of a long "
+         "acceleration saturates the duty whatever this is."),
+    real("shaper_dec_pct_s2", "%/s^2", 50000.0, 100.0, 1e6, SHAPER,
+         "Reference braking limit. Braking a closing move near 80 % (spring against, friction "
+         "helping) gives b (8 - 1.29 + 0.74) = 53,700 %/s^2; an opening move brakes at "
+         "72,000. The shaper is symmetric, so 50,000 keeps 0.5 A of the closing case."),
     # ---------------------------------------------------------------- feed-forwards
     real("ff_spring_k_a_pct", "A/%", 0.003568, 0.0, 0.1, FF,
          "Return spring stiffness in current units: k/Km * (pi/2)/100 = 0.087/0.383 * "
@@ -329,6 +333,10 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> EtbCal:
         e_db_q8=q(v["friction_e_db_pct"], 8),
         table_dx_log2=dx_log2,
         stribeck_q15=tab,
+        # planned plate velocity: v_ref through the closed loop wc/(s + wc) of the PID design
+        # (tau = 1/wc = 15.9 ms at 10 Hz); below ~0.63 Hz the filter's slowest exact setting
+        plan_alpha_q15=max(q(T_S / (1.0 / (2 * math.pi * v["pos_bandwidth_hz"]) + T_S), 15),
+                           ALPHA_EXACT_MIN_Q15),
     )
 
     def line(c0: float, c100: float) -> tuple[int, int]:

@@ -1,11 +1,16 @@
 """Physical parameters of the electronic throttle body (ETB) plant.
 
-Everything is SI and lumped to the throttle-plate shaft (the gearbox ratio is folded into J, B,
-Km and the friction/spring torques). Sources:
+Everything is SI and lumped to the throttle-plate shaft (the gearbox ratio is folded into B,
+Km and the friction/spring torques; the inertia is built from its parts, see ``inertia``).
+Sources:
 
 * [DV-E5]  REFERENCE.md section 2, "typical parameters from another public ETB identification
-  (Bosch DV-E5 class, lumped to the plate)": J, B, Km = Kb, Ra, La, spring, preload, Coulomb.
+  (Bosch DV-E5 class, lumped to the plate)": B, Km = Kb, Ra, La, spring, preload, Coulomb.
   A third-party transcription: plausible orders of magnitude, not a datasheet.
+* [LOH13]  Loh et al. 2013, DV-E5 identification, as commonly reproduced: motor rotor inertia
+  3.2e-6 kg m^2, gear ratio 20, plate (+ plate-side gear) inertia 2.1e-3 kg m^2. The earlier
+  single value J = 0.0021 kg m^2 was that plate figure alone, labelled "motor + gear + plate":
+  it left out the rotor, which the gear reflects to the plate with the ratio squared.
 * [SEED]   Panzani, Corno, Savaresi, "Design of an adaptive throttle-by-wire control system for a
   sport motorbike" (seeds/throttle-by-wire-adaptive-friction.txt). Its identified Stribeck
   parameters were printed "[.45,35,.7]" with digits lost; we read them as Fs = 0.45, Fc = 0.35
@@ -37,8 +42,13 @@ class EtbParams:
     limp_home_pct: float = 8.0  # % of travel; limp-home (spring neutral) [ASSUMED: typical
     #                             6..10 deg of a 90 deg body; 8 % = 7.2 deg]
 
-    # --- mechanics [DV-E5] ----------------------------------------------------------------
-    inertia: float = 0.0021  # J, kg m^2 (motor + gear + plate, reflected to the plate)
+    # --- mechanics -----------------------------------------------------------------------
+    # Inertia at the plate J = J_plate + N^2 J_rotor = 2.1e-3 + 20^2 * 3.2e-6
+    #                        = 2.1e-3 + 1.28e-3 = 3.38e-3 kg m^2 [LOH13]  (see ``inertia``)
+    plate_inertia: float = 2.1e-3  # J_plate, kg m^2, plate + plate-side gear [LOH13]
+    rotor_inertia: float = 3.2e-6  # J_rotor, kg m^2, motor rotor at the motor shaft [LOH13]
+    gear_ratio: float = 20.0  # N, motor turns per plate turn [LOH13]
+    # [DV-E5] below
     viscous: float = 0.0088  # B, N m s/rad
     spring_k: float = 0.087  # k, N m/rad, return-spring stiffness about limp-home
     spring_preload: float = 0.396  # T_pre, N m; closes above limp-home, opens below it
@@ -75,6 +85,16 @@ class EtbParams:
     # --- integration ----------------------------------------------------------------------
     substeps: int = 10  # fixed substeps per bench tick (canlayer.timebase, 1 ms): 10 kHz,
     #                     h = 0.1 ms = La/Ra / 10
+
+    @property
+    def inertia(self) -> float:
+        """J, kg m^2, at the plate: ``plate_inertia + gear_ratio**2 * rotor_inertia``.
+
+        The rotor turns N times faster than the plate, so its kinetic energy J_r (N w)^2 / 2
+        appears at the plate as an inertia N^2 J_r; with the defaults 3.38e-3 kg m^2, of which
+        the rotor is 38 %.
+        """
+        return self.plate_inertia + self.gear_ratio * self.gear_ratio * self.rotor_inertia
 
     @property
     def limp_home_rad(self) -> float:

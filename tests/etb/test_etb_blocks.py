@@ -21,6 +21,7 @@ from firmware.common.blocks.friction import (
 )
 from firmware.common.blocks.pid import PidState, pid_step
 from firmware.common.blocks.shaper import ShaperState, shaper_reset, shaper_step
+from firmware.common.blocks.velocity import VelocityState, velocity_step
 from firmware.etb.blocks import (
     DS_IMPLAUSIBLE,
     DS_OK,
@@ -32,7 +33,7 @@ from firmware.etb.blocks import (
     dual_sensor_step,
     duty_from_voltage,
 )
-from firmware.etb.calibration import build_calibration
+from firmware.etb.calibration import PARAMS, build_calibration
 
 CAL = build_calibration()
 
@@ -188,9 +189,10 @@ def test_shaper_arrival_respects_dec(start: int, sp: int) -> None:
 
 def test_shaper_hand_sequence_first_ticks() -> None:
     # From rest towards 100 %: v = acc, 2 acc, 3 acc (188744 Q22 %/tick); r += (v + v_new) / 2
+    p = dataclasses.replace(SHP, acc_q22=188744)  # 45000 %/s^2, not the default: hand values
     s = ShaperState()
     shaper_reset(s, 0)
-    got = [shaper_step(SHP, s, 25600) for _ in range(3)]
+    got = [shaper_step(p, s, 25600) for _ in range(3)]
     # r: 94372 -> 6 (5.76), 377488 -> 23 (23.04), 849348 -> 52 (51.84) in Q8;
     # v: 188744 * 1000 / 2**14 = 11519.98 -> 11520, 23040, 34560; a: 45000 %/s^2
     assert got == [(6, 11520, 45000), (23, 23040, 45000), (52, 34560, 45000)]
@@ -201,6 +203,36 @@ def test_shaper_disabled_passes_setpoint_through() -> None:
     s = ShaperState()
     shaper_reset(s, 0)
     assert shaper_step(p, s, 12345) == (12345, 0, 0)
+
+
+# --------------------------------------------------------------------------- velocity
+def test_velocity_holds_over_a_missing_sample_and_spreads_the_catch_up() -> None:
+    """A held (not fresh) position is not a new sample: no dip to zero, no catch-up spike.
+
+    The plate moves 1 % per tick (1000 %/s); ticks 20..25 bring no new sample (a rejected
+    or late frame leaves the old position in the mailbox). Fed as fresh samples, the raw
+    differences would read 0 for 6 ticks and then 7000 %/s.
+    """
+    p = CAL.vel_d
+    s_gap, s_ref = VelocityState(), VelocityState()
+    out_gap, out_ref = [], []
+    held = 0
+    for k in range(40):
+        pos = k * 256
+        fresh = not 20 <= k <= 25
+        held = pos if fresh else held
+        out_gap.append(velocity_step(p, s_gap, held, fresh))
+        out_ref.append(velocity_step(p, s_ref, pos))
+    v = 1000 * 256
+    assert abs(out_ref[19] - v) <= 256  # settled at 1000 %/s (+-1 %/s)
+    assert out_gap[20:26] == [out_gap[19]] * 6  # held over the gap
+    # the 7-tick difference / 7 is the true speed: the filter sees the same input sequence,
+    # only without the 6 missing samples
+    assert out_gap[26:] == out_ref[20:34]
+    naive = VelocityState()  # the old behaviour: held samples fed as new ones
+    spikes = [velocity_step(p, naive, k * 256 if not 20 <= k <= 25 else 19 * 256)
+              for k in range(27)]
+    assert spikes[25] < v // 4 and spikes[26] > 2 * v
 
 
 # --------------------------------------------------------------------------- friction
@@ -231,11 +263,57 @@ def test_friction_coulomb() -> None:
 def test_friction_stribeck_default_calibration() -> None:
     assert FR.mode == FRICTION_STRIBECK
     fs, fc = FR.fs_q10, FR.fc_q10
-    assert friction_comp(FR, 0, FAST, 0) == fs  # breakaway: Fs, direction from v_ref
-    assert friction_comp(FR, 0, -FAST, 0) == -fs
-    assert friction_comp(FR, 0, 0, 1000) == fs  # or from the error
-    assert friction_comp(FR, 50 * 256, 0, 0) == fc  # high speed: Fc
+    assert friction_comp(FR, 0, 0, 1000) == fs  # at rest, breakaway from the error: Fs
+    assert friction_comp(FR, 0, 0, -1000) == -fs
+    # inside the dead band the curve is read at the planned plate velocity (v_ref if not given)
+    assert friction_comp(FR, 0, FAST, 0) == fc  # the plan moves fast: Fc, direction from v_ref
+    assert friction_comp(FR, 0, -FAST, 0) == -fc
+    assert friction_comp(FR, 0, FAST, 0, 0) == fs  # the planned plate has not started yet
+    assert friction_comp(FR, 0, -FAST, 0, 0) == -fs
+    assert friction_comp(FR, 50 * 256, 0, 0) == fc  # high measured speed: Fc
     assert friction_comp(FR, -50 * 256, 0, 0) == -fc
+
+
+VS_Q8 = round(PARAMS.resolve()["friction_vs_pct_s"] * 256)  # 179: 0.7 %/s
+
+
+@pytest.mark.parametrize("v_meas", [0, FR.v_db_q8 // 2, -FR.v_db_q8 // 2, FR.v_db_q8])
+@pytest.mark.parametrize("sign", [1, -1])
+def test_friction_stribeck_curve_acts_in_the_dead_band(v_meas: int, sign: int) -> None:
+    """Default calibration: with the measured speed inside the 20 %/s dead band (which the
+    curve, gone by 3 vs = 2.1 %/s, cannot be read from), sweeping the planned velocity through
+    0..3 vs walks the whole curve from Fs down to Fc instead of giving Fs alone."""
+    fs, fc = FR.fs_q10, FR.fc_q10
+    e = sign * (FR.e_db_q8 + 256)  # plate 1 % behind: the direction comes from the error
+    mags = [sign * friction_comp(FR, v_meas, sign * v, e) for v in range(3 * VS_Q8 + 1)]
+    assert len(set(mags)) > 2
+    assert len(set(mags)) > 100  # it really is the curve, not a few steps
+    assert mags[0] == fs and abs(mags[-1] - fc) <= 1
+    assert all(fc <= m <= fs for m in mags)
+    assert all(b <= a for a, b in zip(mags, mags[1:], strict=False))  # monotone
+    assert abs(mags[VS_Q8] - (fc + (fs - fc) * math.exp(-1.0))) <= 2  # exp(-(v/vs)^2)
+    # the planned plate velocity, when given, is what the curve is read at
+    assert [sign * friction_comp(FR, v_meas, 0, e, sign * v)
+            for v in range(3 * VS_Q8 + 1)] == mags
+    # Coulomb mode gives Fc for the same inputs
+    p = dataclasses.replace(FR, mode=FRICTION_COULOMB)
+    assert {sign * friction_comp(p, v_meas, sign * v, e) for v in range(3 * VS_Q8 + 1)} == {fc}
+
+
+@given(v_meas=st.integers(-(1 << 20), 1 << 20), v_ref=st.integers(-(1 << 20), 1 << 20),
+       e=st.integers(-25600, 25600), v_plan=st.integers(10 * VS_Q8, 1 << 20),
+       plan_sign=st.sampled_from([1, -1]))
+def test_friction_stribeck_is_coulomb_well_above_vs(
+    v_meas: int, v_ref: int, e: int, v_plan: int, plan_sign: int
+) -> None:
+    """For speeds of 10 vs and more (measured, or planned inside the dead band) the curve is
+    flat at Fc: the Stribeck compensator equals the Coulomb one."""
+    coulomb = dataclasses.replace(FR, mode=FRICTION_COULOMB)
+    if -FR.v_db_q8 <= v_meas <= FR.v_db_q8:
+        args = (v_meas, v_ref, e, plan_sign * v_plan)  # speed from the planned velocity
+    else:
+        args = (v_meas, v_ref, e, None)  # from the measured one (> 20 %/s = 29 vs)
+    assert friction_comp(FR, *args) == friction_comp(coulomb, *args)
 
 
 def test_friction_stribeck_curve_from_fs_to_fc() -> None:

@@ -189,12 +189,18 @@ def test_hard_stops_are_never_passed() -> None:
 
 
 def test_disabled_bridge_returns_to_limp_home() -> None:
-    """Open H-bridge at 50 %: the spring returns the plate to limp-home within 300 ms."""
+    """Open H-bridge at 50 %: the spring returns the plate to limp-home within 400 ms.
+
+    Spring + preload minus Coulomb friction accelerate the plate (J = 3.38e-3 kg m^2) to
+    limp-home in about 180 ms; it arrives at about 390 %/s, swings once through it (to about
+    2.4 %) and the preload notch holds it from about 350 ms. (The 300 ms this test allowed
+    before was set against the plate-only J = 2.1e-3, which settled by about 260 ms.)
+    """
     plant = EtbPlant(pos0_pct=50.0)
     plant.i_a = holding_current(P, 50.0)  # was being held, then the bridge opens
     for k in range(1000):
         plant.step_tick(0.7, False)  # duty is ignored while disabled
-        if k >= 299:
+        if k >= 399:
             assert abs(plant.pos_pct - P.limp_home_pct) <= 0.5, (k, plant.pos_pct)
     assert plant.stuck and plant.i_a == 0.0
     assert plant.pos_pct == pytest.approx(P.limp_home_pct, abs=1e-9)
@@ -295,5 +301,7 @@ def test_switch_time_is_the_optimum_of_the_family(bound: dict) -> None:
 
 def test_bound_uses_the_plant_physics() -> None:
     """A heavier plate (same code path, other params) gives a slower bound."""
-    heavy = dataclasses.replace(P, inertia=2.0 * P.inertia)
+    heavy = dataclasses.replace(P, plate_inertia=2.0 * P.plate_inertia,
+                                rotor_inertia=2.0 * P.rotor_inertia)
+    assert heavy.inertia == pytest.approx(2.0 * P.inertia)
     assert time_optimal_step(heavy)["rise_time_ms"] > time_optimal_step(P)["rise_time_ms"]

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from hilrun import payloads, run_scenario
 
+import hil.nodes
 from firmware.etb.calibration import build_calibration
+from firmware.node import make_ecu
 from plant_emulator.etb.params import DEFAULT_ETB
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden" / "etb_staircase_seed7.log"
@@ -80,6 +82,63 @@ def test_sine_without_compensation_sticks_at_every_reversal(tmp_path):
     per_rev_off = _reversals_with_a_stick(off)
     assert len(per_rev_off) == 6 and all(per_rev_off)
     assert not any(_reversals_with_a_stick(on))
+
+
+def _run_probing_friction(tmp_path, monkeypatch, comp: str, **kw) -> tuple[dict, list[int]]:
+    """A virtual-transport HIL run that also reads the ECU's friction current every tick.
+
+    ETB_CONTROL carries CurrentFriction (the trace's ``i_fric_a``) only every 10 ms, on ticks
+    0, 10, 20, ...; the probe reads the firmware variable after each 1 ms task, as an XCP
+    measurement of the base task would."""
+    probe: list[int] = []
+    real = make_ecu
+
+    def make_probed(*args, **kwargs):  # type: ignore[no-untyped-def]
+        node = real(*args, **kwargs)
+        tick = node.tick
+
+        def tick_and_read():  # type: ignore[no-untyped-def]
+            out = tick()
+            probe.append(node.app.i_fric_a_q10)
+            return out
+
+        node.tick = tick_and_read
+        return node
+
+    monkeypatch.setattr(hil.nodes, "make_ecu", make_probed)
+    m, tr = run_scenario(tmp_path / comp, profile="sine", compensation=comp, **kw)
+    return tr, probe
+
+
+def test_stribeck_curve_acts_at_the_sine_reversals(tmp_path, monkeypatch):
+    """With ``stribeck`` the compensator takes values strictly between Fc and Fs at every
+    reversal of the sine (the curve read at the planned plate velocity as it passes through
+    zero); with ``coulomb`` it never does. Away from the reversals it is 0 or +-Fc.
+
+    The curve acts for about 3 ticks per reversal (|v| < 3 vs = 2.1 %/s lasts 3.5 ms at the
+    sine's 1184 %/s^2), 15-17 ms after each setpoint extremum: between two 10 ms samples of
+    the ``i_fric_a`` trace column, hence the per-tick probe."""
+    fr = build_calibration().friction
+    fc, fs = fr.fc_q10, fr.fs_q10
+    kw = dict(duration_s=3.5, seed=0)
+    runs = {c: _run_probing_friction(tmp_path, monkeypatch, c, **kw)
+            for c in ("coulomb", "stribeck")}
+    for c, (tr, probe) in runs.items():
+        assert len(probe) == len(tr["t_ms"])
+        # the 10 ms status frame carries the probed value of its own tick
+        status = np.round(tr["i_fric_a"][21::10] * 1024).astype(int)
+        assert status.tolist() == probe[20:-1:10], c
+    between = {c: [fc < abs(v) < fs for v in probe] for c, (_, probe) in runs.items()}
+    assert not any(between["coulomb"])
+    tr_c = np.abs(np.round(runs["coulomb"][0]["i_fric_a"] * 1024))
+    assert set(tr_c.tolist()) <= {0, fc}  # the trace column too
+    reversals = range(550, 3500 - 100, 500)  # setpoint extrema at 0.55, 1.05, ... s
+    per_rev = [sum(between["stribeck"][r:r + 100]) for r in reversals]
+    assert len(per_rev) == 6 and all(n >= 2 for n in per_rev), per_rev
+    # away from the reversals (and after the start-up move) the two modes give the same +-Fc
+    _, p_s = runs["stribeck"]
+    quiet = [k for k in range(300, 3500) if all(not r - 50 <= k < r + 100 for r in reversals)]
+    assert all(abs(p_s[k]) in (0, fc) for k in quiet)
 
 
 def test_friction_boundary_without_integrator(tmp_path):

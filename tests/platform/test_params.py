@@ -376,30 +376,32 @@ def test_etb_edge_values_accepted():
     assert cal.tps.range_lo == 409 and cal.tps.c0_1 == 409
 
 
-def test_default_calibration_records_are_unchanged():
-    """The records the default calibration built before the typed declarations, literally."""
+def test_default_calibration_records_are_pinned():
+    """The records the default calibration builds, literally (changed on purpose only: last
+    for the plant inertia correction, J 2.1e-3 -> 3.38e-3 kg m^2, and the shaper retune)."""
     cal = build_calibration()
     assert cal.vel_d == VelocityParams(alpha_q15=10304)
     assert cal.vel_fric == VelocityParams(alpha_q15=2979)
-    assert cal.shaper == ShaperParams(enabled=1, vmax_q22=4613734, acc_q22=188744,
-                                      dec_q22=159384)
-    assert cal.pid == PidParams(kp_q16=1486, ki_t_q32=962909, kd_q20=5674, i_enable=1,
+    assert cal.shaper == ShaperParams(enabled=1, vmax_q22=4613734, acc_q22=167772,
+                                      dec_q22=209715)
+    assert cal.pid == PidParams(kp_q16=1486, ki_t_q32=962880, kd_q20=9133, i_enable=1,
                                 out_min_q10=-8192, out_max_q10=8192)
     assert cal.current == CurrentPiParams(kp_q12=1788, ki_q12=3072, kemf_q20=6308,
                                           duty_max_q15=29491)
     assert cal.spring == SpringFfParams(k_q16=234, preload_q10=1059, lh_q8=2048, band_log2=6)
-    assert cal.inertia == InertiaFfParams(j_q24=1445, b_q24=6054)
+    assert cal.inertia == InertiaFfParams(j_q24=2326, b_q24=6056)
     assert cal.ff_dynamic_enable == 0
     assert cal.friction == FrictionParams(
         mode=2, fc_q10=759, fs_q10=987, v_db_q8=5120, e_db_q8=26, table_dx_log2=5,
         stribeck_q15=(32768, 31740, 28844, 24593, 19673, 14765, 10397, 6869, 4257, 2476, 1351,
-                      691, 332, 150, 63, 25, 9, 3, 1) + (0,) * 14)
+                      691, 332, 150, 63, 25, 9, 3, 1) + (0,) * 14, plan_alpha_q15=1937)
     assert cal.tps == DualSensorParams(c0_1=410, gain1_q16=512125, c0_2=3686,
                                        gain2_q16=-512125, range_lo=205, range_hi=3890,
                                        plaus_q8=1280, plaus_ticks=20)
     assert (cal.i_limit_q10, cal.rx_timeout_periods, cal.init_valid_ticks) == (8192, 10, 20)
     assert dataclasses.astuple(cal.pid_design) == pytest.approx(
-        (0.022673797637656073, 0.2241946148277067, 0.005411407550753239, 0.002180151530503212),
+        (0.02268008669239762,
+         0.22418795371056632, 0.008709710711366213, 0.002180151530503212),
         rel=1e-15)
     # every integer record field is an int (flags/enums resolve to ints, not floats)
     for f in dataclasses.fields(cal):

@@ -239,6 +239,7 @@ def test_run_covers_init_run_and_limp(run: tuple[Trace, Trace, Trace, EcuNode, l
     assert node.executive.task_errors == 0 and node.executive.wdg_trips == 0
     # the RUN trace covers the whole control chain, the LIMP-entry tick the limp path
     control = {"EtbApp._control", "shaper_step", "velocity_step", "spring_ff", "friction_comp",
+               "plate_velocity_step",
                "pid_step", "current_pi_step", "duty_from_voltage", "dual_sensor_step",
                "lowpass_step", "isqrt", "e2e_check", "crc8_profile2", "ComRx.process",
                "EtbApp.task_10ms", "EtbApp.task_100ms",

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from firmware.common.blocks.filters import lowpass_step
 from firmware.common.fixedpoint import rshift_round
 
 FRICTION_OFF = 0
@@ -23,6 +24,16 @@ class FrictionParams:
     on sign(v) would otherwise chatter and, for the estimator, bias Fc: seed section 4.3); the
     direction then comes from the planned motion (reference velocity beyond ``v_db_q8``), else
     from the position error beyond ``e_db_q8``, else there is no compensation.
+
+    Inside the dead band the Stribeck curve is evaluated at the planned plate velocity, not at
+    zero. The curve has fallen to Fc by 3 vs = 2.1 %/s, and the measured velocity cannot
+    resolve that: the default dead band (20 %/s) is about 29 vs, and the estimate's noise
+    alone is 3 vs (sigma 2.1 %/s at rest with 1-count TPS noise). The plan is noise-free and
+    does resolve it. The plate follows the plan through the designed closed loop
+    ``wc/(s + wc)``, so the ECU feeds in ``v_ref`` through that lag (``plan_alpha_q15`` =
+    T/(1/wc + T), see ``plate_velocity_step``). The raw ``v_ref`` leads the plate by about
+    1/wc = 16 ms: at a sine reversal it crosses the Stribeck region while the plate still moves
+    faster than the dead band, so the curve would never act.
     """
 
     mode: int
@@ -32,22 +43,37 @@ class FrictionParams:
     e_db_q8: int
     table_dx_log2: int
     stribeck_q15: tuple[int, ...]
+    plan_alpha_q15: int
 
 
-def friction_comp(p: FrictionParams, v_meas_q8: int, v_ref_q8: int, e_q8: int) -> int:
+def plate_velocity_step(p: FrictionParams, state: int, v_ref_q8: int) -> int:
+    """Advance the planned plate velocity (filter state) by one tick: ``v_ref`` through the
+    closed-loop lag. Read it with ``lowpass_out``; start it with ``lowpass_init(0)``."""
+    return lowpass_step(state, v_ref_q8, p.plan_alpha_q15)
+
+
+def friction_comp(p: FrictionParams, v_meas_q8: int, v_ref_q8: int, e_q8: int,
+                  v_plan_q8: int | None = None) -> int:
+    """Compensation current (A Q10).
+
+    ``v_plan_q8``: the planned plate velocity (%/s Q8) at which the Stribeck curve is
+    evaluated while the measured velocity is inside the dead band. ``None`` means ``v_ref_q8``,
+    a plate that follows the plan without lag.
+    """
     if p.mode == FRICTION_OFF:
         return 0
     if v_meas_q8 > p.v_db_q8 or v_meas_q8 < -p.v_db_q8:
         direction = 1 if v_meas_q8 > 0 else -1
         speed = v_meas_q8 if v_meas_q8 > 0 else -v_meas_q8
     else:
-        speed = 0
         if v_ref_q8 > p.v_db_q8 or v_ref_q8 < -p.v_db_q8:
             direction = 1 if v_ref_q8 > 0 else -1
         elif e_q8 > p.e_db_q8 or e_q8 < -p.e_db_q8:
             direction = 1 if e_q8 > 0 else -1
         else:
             return 0
+        v = v_ref_q8 if v_plan_q8 is None else v_plan_q8
+        speed = v if v > 0 else -v
     if p.mode == FRICTION_COULOMB:
         return direction * p.fc_q10
     tab = p.stribeck_q15

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from canlayer.timebase import TICK_HZ
 from firmware.common.blocks.filters import lowpass_init, lowpass_out, lowpass_step
+from firmware.common.fixedpoint import div_round
 
 
 @dataclass(frozen=True, slots=True)
@@ -19,15 +20,30 @@ class VelocityState:
     prev_pos_q8: int = 0
     filt: int = 0
     primed: bool = False
+    gap: int = 0  # ticks since prev_pos_q8 was sampled
 
 
-def velocity_step(p: VelocityParams, s: VelocityState, pos_q8: int) -> int:
-    """Filtered velocity in %/s Q8 from successive positions (difference * TICK_HZ)."""
+def velocity_step(p: VelocityParams, s: VelocityState, pos_q8: int, fresh: bool = True) -> int:
+    """Filtered velocity in %/s Q8 from successive positions (difference * TICK_HZ).
+
+    ``fresh`` False: no new position sample this tick (the sensor frame was rejected or is
+    late, so ``pos_q8`` is the held old one). The estimate then holds, and the next sample's
+    difference is spread over the ticks it spans. Treating a held sample as a new one would
+    read the gap as zero speed and the catch-up as a speed spike of (gap + 1) x, which the
+    derivative term turns into a current kick proportional to Kd (so to the inertia).
+    """
     if not s.primed:
         s.prev_pos_q8 = pos_q8
         s.filt = lowpass_init(0)
         s.primed = True
+        s.gap = 0
+    s.gap += 1
+    if not fresh:
+        return lowpass_out(s.filt)
     raw_q8 = (pos_q8 - s.prev_pos_q8) * TICK_HZ
+    if s.gap > 1:
+        raw_q8 = div_round(raw_q8, s.gap)
+    s.gap = 0
     s.prev_pos_q8 = pos_q8
     s.filt = lowpass_step(s.filt, raw_q8, p.alpha_q15)
     return lowpass_out(s.filt)
