@@ -18,3 +18,12 @@ test_import_rule.py`` keeps it so); they import it.
 ``codec``, ``e2e`` and ``com`` run inside the ECU's 1 ms tick: integers only (they carry the
 ``# fxp: tick`` marker, so the width-checked mode and the purity scan cover them).
 """
+
+import os as _os
+
+if _os.environ.get("HIL_FXP_CHECK") == "1":
+    # Width-checked mode (the test suite): load every tick module through the rewriting hook.
+    # It must be installed before any canlayer/firmware submodule is imported.
+    from canlayer.checked import install as _install
+
+    _install()

@@ -2,10 +2,13 @@
 
 Every scale factor in the DBCs is a power of two with offset 0, so a raw signal *is* the
 firmware's Q value and no float is ever involved between the firmware and the bus. The layout is
-built once from the DBC (``canlayer.dbc``: shifts and masks precomputed from cantools' signal
-placement); the per-frame work is one ``int.from_bytes`` and a shift/mask per signal, several
-times faster than ``cantools.Message.encode``/``decode`` and bit-exact with them (``scaling=False``,
-tested by property tests).
+built once from the DBC (``canlayer.dbc``); the per-frame work is a few shifts and masks per
+signal, several times faster than ``cantools.Message.encode``/``decode`` and bit-exact with them
+(``scaling=False``, tested by property tests).
+
+A frame of up to 8 bytes is one little-endian unsigned 64-bit word (``U64``: the arithmetic on
+it is ``uint64_t`` arithmetic, which the width-checked mode follows). Longer frames (CAN FD) are
+not used on this bench and are refused by ``canlayer.dbc``.
 
 Values travel as tuples of raw ints in DBC signal order, E2E fields included, e.g. for
 ``ETB_SENSORS``: ``(crc, counter, tps1_adc_raw, tps2_adc_raw, i_motor_a_q10)``.
@@ -13,13 +16,17 @@ Values travel as tuples of raw ints in DBC signal order, E2E fields included, e.
 Only little-endian (Intel), non-multiplexed, integer signals exist here; ``canlayer.dbc`` refuses
 anything else rather than encoding it wrongly.
 """
-# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
+# fxp: tick
 
 from __future__ import annotations
 
+from canlayer.intwidth import I64, U32, U64
+
+MAX_FRAME_BYTES = 8
+
 
 class SignalField:
-    """Placement of one signal in the little-endian frame word and its raw limits.
+    """Placement of one signal in the frame and its raw limits.
 
     ``lo``/``hi`` are the limits of the signal's bit width; ``lo_raw``/``hi_raw`` the DBC's
     physical ``[min|max]`` in raw units (the range a sender saturates to and a receiver accepts).
@@ -28,8 +35,22 @@ class SignalField:
     __slots__ = ("name", "shift", "bits", "mask", "signed", "lo", "hi", "lo_raw", "hi_raw",
                  "sign_bit", "wrap")
 
+    name: str
+    shift: int
+    bits: int
+    mask: U32
+    signed: bool
+    lo: I64
+    hi: I64
+    lo_raw: I64
+    hi_raw: I64
+    sign_bit: U32
+    wrap: I64
+
     def __init__(self, name: str, shift: int, bits: int, signed: bool, lo_raw: int,
                  hi_raw: int) -> None:
+        if not 1 <= bits <= 32:
+            raise ValueError(f"{name}: {bits}-bit signals are not supported (1..32)")
         self.name = name
         self.shift = shift
         self.bits = bits
@@ -54,6 +75,9 @@ class FrameLayout:
 
     __slots__ = ("frame_id", "name", "length", "fields", "names")
 
+    frame_id: U32
+    length: int
+
     def __init__(self, frame_id: int, name: str, length: int,
                  fields: tuple[SignalField, ...]) -> None:
         self.frame_id = frame_id
@@ -61,6 +85,8 @@ class FrameLayout:
         self.length = length
         self.fields = fields
         self.names = tuple(f.name for f in fields)
+        if not 0 <= length <= MAX_FRAME_BYTES:
+            raise ValueError(f"{name}: {length}-byte frames are not supported (0..8)")
 
     def __repr__(self) -> str:
         return f"FrameLayout({self.name}, id=0x{self.frame_id:X}, dlc={self.length})"
@@ -84,14 +110,14 @@ class FrameLayout:
         if len(values) != len(fields):
             raise ValueError(f"{self.name}: expected {len(fields)} values {self.names}, "
                              f"got {len(values)}")
-        word = 0
+        word: U64 = 0
         i = 0
         for f in fields:
             v = values[i]
             if v < f.lo or v > f.hi:
                 raise ValueError(f"{self.name}.{f.name}: raw value {v} outside {f.bits}-bit "
                                  f"range [{f.lo}, {f.hi}]")
-            word |= (v & f.mask) << f.shift
+            word |= U64(v & f.mask) << f.shift
             i += 1
         return bytearray(word.to_bytes(self.length, "little"))
 
@@ -99,10 +125,10 @@ class FrameLayout:
         """Unpack a frame into raw ints (signal order), signed signals sign-extended."""
         if len(data) < self.length:
             raise ValueError(f"{self.name}: {len(data)} bytes, expected {self.length}")
-        word = int.from_bytes(data[: self.length], "little")
+        word: U64 = int.from_bytes(data[: self.length], "little")
         out = []
         for f in self.fields:
-            v = (word >> f.shift) & f.mask
+            v: I64 = (word >> f.shift) & f.mask
             if f.signed and v & f.sign_bit:
                 v -= f.wrap
             out.append(v)

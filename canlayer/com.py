@@ -22,7 +22,7 @@ signal map is used). The E2E fields are then filled by ``protect``.
 
 Integer-only: this module runs inside the ECU tick.
 """
-# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
+# fxp: tick
 
 from __future__ import annotations
 
@@ -39,8 +39,14 @@ from canlayer.e2e import (
     e2e_reset,
     protect,
 )
+from canlayer.intwidth import I32, U32, U32_MAX
 
 RX_FIFO_DEPTH = 64  # frames; a deeper backlog than this means the tick is starved anyway
+
+
+def inc_u32(n: U32) -> U32:
+    """Saturating u32 increment: diagnostic counts stop at 2^32 - 1, never wrap."""
+    return n + 1 if n < U32_MAX else U32_MAX
 
 
 class RxMessage:
@@ -52,6 +58,13 @@ class RxMessage:
 
     __slots__ = ("layout", "e2e", "e2e_state", "timeout_ticks", "slots", "values",
                  "last_ok_tick", "timed_out", "timeouts", "fresh", "n_unprotected")
+
+    timeout_ticks: I32
+    last_ok_tick: I32
+    timed_out: bool
+    timeouts: U32
+    fresh: bool
+    n_unprotected: U32
 
     def __init__(self, layout: FrameLayout, e2e: E2eLayout | None, timeout_ticks: int,
                  slots: dict[str, int] | None = None) -> None:
@@ -80,6 +93,12 @@ class RxMessage:
 class ComRx:
     """Acceptance filter, RX FIFO, E2E checks and timeouts of one node (see module docstring)."""
 
+    fifo_depth: I32
+    fifo_overruns: U32
+    filtered_id: U32
+    filtered_format: U32
+    filtered_length: U32
+
     def __init__(self, messages: Sequence[RxMessage], fifo_depth: int = RX_FIFO_DEPTH) -> None:
         self.by_id = {m.layout.frame_id: m for m in messages}
         self.by_name = {m.layout.name: m for m in messages}
@@ -96,14 +115,14 @@ class ComRx:
     def _accept(self, frame_id: int, data: bytes, extended: bool, remote: bool) -> RxMessage | None:
         """The acceptance filter: the message to deliver ``data`` to, or None (counted)."""
         if extended or remote:
-            self.filtered_format += 1
+            self.filtered_format = inc_u32(self.filtered_format)
             return None
         m = self.by_id.get(frame_id)
         if m is None:
-            self.filtered_id += 1
+            self.filtered_id = inc_u32(self.filtered_id)
             return None
         if len(data) != m.layout.length:
-            self.filtered_length += 1
+            self.filtered_length = inc_u32(self.filtered_length)
             return None
         return m
 
@@ -116,7 +135,7 @@ class ComRx:
         fifo = self.fifo
         if len(fifo) >= self.fifo_depth:
             fifo.popleft()
-            self.fifo_overruns += 1
+            self.fifo_overruns = inc_u32(self.fifo_overruns)
         fifo.append((m, data))
 
     def _check(self, m: RxMessage, data: bytes, tick: int) -> bool:
@@ -124,7 +143,7 @@ class ComRx:
         if e2e is not None and e2e_check(m.e2e_state, data, e2e) != E2E_OK:
             return False
         if e2e is None:
-            m.n_unprotected += 1
+            m.n_unprotected = inc_u32(m.n_unprotected)
         m.values = m.layout.unpack(data)
         m.last_ok_tick = tick
         m.timed_out = False
@@ -154,7 +173,7 @@ class ComRx:
             if (m.timeout_ticks and not m.timed_out
                     and tick - m.last_ok_tick >= m.timeout_ticks):
                 m.timed_out = True
-                m.timeouts += 1
+                m.timeouts = inc_u32(m.timeouts)
                 e2e_reset(m.e2e_state)
 
     # ------------------------------------------------------------------ diagnostics
@@ -193,6 +212,9 @@ class AttrBinding:
 
     __slots__ = ("source", "entries", "n_values", "saturations")
 
+    n_values: I32
+    saturations: U32
+
     def __init__(self, source: object, entries: Sequence[tuple[int, str, int, int]],
                  n_values: int) -> None:
         self.source = source
@@ -207,10 +229,10 @@ class AttrBinding:
             v = getattr(src, var)
             if v < lo:
                 v = lo
-                self.saturations += 1
+                self.saturations = inc_u32(self.saturations)
             elif v > hi:
                 v = hi
-                self.saturations += 1
+                self.saturations = inc_u32(self.saturations)
             out[i] = v
         return out
 
@@ -219,6 +241,11 @@ class TxMessage:
     """One transmitted message: its schedule (``period`` ticks), alive counter and binding."""
 
     __slots__ = ("layout", "e2e", "period", "counter", "sent", "binding", "tick_end")
+
+    period: I32
+    counter: I32
+    sent: U32
+    tick_end: bool
 
     def __init__(self, layout: FrameLayout, e2e: E2eLayout | None, period: int,
                  binding: Binding | None = None, tick_end: bool = False) -> None:
@@ -256,7 +283,7 @@ class ComTx:
                 counter = m.counter
                 m.counter = (counter + 1) & e2e.counter_mask
             protect(data, counter, e2e)
-        m.sent += 1
+        m.sent = inc_u32(m.sent)
         return data
 
     def run(self, tick: int) -> None:

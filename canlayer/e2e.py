@@ -1,7 +1,8 @@
 """E2E protection of CAN frames: CRC, alive counter and data id (sender and receiver side).
 
 This module runs inside the ECU's control tick, so it uses integers only (no float, no true
-division, no imports beyond ``__future__``; the purity scan and the width-checked mode cover it).
+division, no imports beyond ``__future__`` and the width names; the purity scan and the
+width-checked mode cover it).
 
 Where the fields are is not found by bit position: the DBC types them with the signal attribute
 ``E2E_Role`` (``Crc``, ``Counter``) and gives each protected message an ``E2E_DataId``;
@@ -36,9 +37,11 @@ next good frame) and to the checksum/counter checks of opendbc/panda's safety la
 reject a frame with a bad checksum or unexpected counter. Each outcome is counted in a saturating
 unsigned 16-bit counter. After a receive timeout the caller calls ``e2e_reset``.
 """
-# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
+# fxp: tick
 
 from __future__ import annotations
+
+from canlayer.intwidth import I16, U8, U16
 
 E2E_OK = 0
 E2E_BAD_CRC = 1
@@ -60,6 +63,11 @@ class E2eLayout:
     """
 
     __slots__ = ("data_id", "crc_bits", "counter_byte", "counter_mask")
+
+    data_id: U16
+    crc_bits: U8
+    counter_byte: U8
+    counter_mask: U8
 
     def __init__(self, data_id: int, crc_bits: int = 8, counter_byte: int = 1,
                  counter_mask: int = COUNTER_MASK) -> None:
@@ -131,6 +139,13 @@ class E2ERxState:
     """
 
     __slots__ = ("last_counter", "lost", "n_ok", "n_bad_crc", "n_repeated", "n_skipped")
+
+    last_counter: I16
+    lost: U8
+    n_ok: U16
+    n_bad_crc: U16
+    n_repeated: U16
+    n_skipped: U16
 
     def __init__(self) -> None:
         self.last_counter = -1

@@ -24,6 +24,7 @@ from typing import Any
 
 import can
 
+from canlayer import checked
 from canlayer.com import AttrBinding, ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError, MessageSpec
 from canlayer.timebase import TICK_US
@@ -181,6 +182,8 @@ class EcuNode:
             "watchdog_trips": self.executive.wdg_trips,
             "last_task_error": self.executive.last_error,
             "stopped_by_fault": self.stopped,
+            "width_checked": checked.is_active(),
+            "width_violations": [f"{v.site}: {v.what}" for v in checked.violations()[:20]],
         }
 
 

@@ -69,6 +69,8 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "rx_timeouts": e["rx_timeouts"],
         "rx_fifo_overruns": e["rx_fifo_overruns"],
         "tx_saturations": e["tx_saturations"],
+        "width_checked": e["width_checked"],
+        "width_violations": e["width_violations"],
         "final_state": e["final_state"],
         "dtcs": e["dtcs"],
         "limp_entered_ms": e["limp_entered_ms"],

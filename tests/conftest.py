@@ -1,12 +1,17 @@
-"""Shared test set-up: helpers importable from every test folder, an own unixcan directory per
-test, and the ETB ECU bench (a real ECU fed by ``canlayer.tester.BusTester``)."""
+"""Shared test set-up: the width-checked mode on, helpers importable from every test folder, an
+own unixcan directory per test."""
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
-import pytest
+# The suite runs the tick code in the width-checked mode (canlayer/checked.py), child processes
+# included (they inherit the variable). It must be set before canlayer/firmware are imported.
+os.environ.setdefault("HIL_FXP_CHECK", "1")
+
+import pytest  # noqa: E402
 
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))  # hilrun, ecubench, dummy_target

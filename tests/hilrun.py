@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from hil.config import RunConfig
@@ -19,6 +20,8 @@ def run_scenario(out: Path, **kw) -> tuple[dict, dict]:
     options = {k: kw.pop(k) for k in ("compensation",) if k in kw}  # target options
     cfg = RunConfig(out=str(out), options=options, **kw)
     metrics = run(cfg)
+    assert metrics["width_checked"] == (os.environ.get("HIL_FXP_CHECK") == "1")
+    assert metrics["width_violations"] == []  # every scenario of the suite, width-checked
     assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(metrics))
     return metrics, load_trace(out)
 

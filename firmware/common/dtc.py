@@ -5,23 +5,25 @@ latches it until the ECU is reset, and the first occurrence is recorded with the
 on, a reason code and one freeze value (the measurement that tripped it, in its own format), so
 the report can say *why* without a float in the tick.
 """
-# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
+# fxp: tick
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from canlayer.intwidth import I32, U8, U16
+
 
 @dataclass(slots=True)
 class DtcRecord:
-    bit: int
-    first_tick: int
-    freeze_value: int
+    bit: U8
+    first_tick: I32
+    freeze_value: I32
 
 
 @dataclass(slots=True)
 class DtcMemory:
-    mask: int = 0
+    mask: U16 = 0
     records: dict[int, DtcRecord] = field(default_factory=dict)
 
     def set(self, bit: int, tick: int, freeze_value: int = 0) -> bool:

@@ -13,13 +13,14 @@ the base task to kick it every tick (the application kicks only at the end of a 
 task); if the kicks stop for ``wdg_timeout_ticks`` the application is forced into its safe
 state as a real window watchdog would reset the MCU into limp-home.
 """
-# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
+# fxp: tick
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from typing import Protocol
 
+from canlayer.intwidth import I32, U32_MAX
 from canlayer.timebase import TICK_HZ
 
 TASK_10MS_DIV = TICK_HZ // 100  # ticks per 10 ms
@@ -38,6 +39,15 @@ FAIL_WATCHDOG = 2
 
 
 class Executive:
+    """See the module docstring. ``tick_count`` is I32: a run is at most 2^31 ticks (24.8 days
+    at 1 kHz; the bench limits a run to a day); the error counts saturate."""
+
+    tick_count: I32
+    wdg_timeout_ticks: I32
+    wdg_counter: I32
+    task_errors: I32
+    wdg_trips: I32
+
     def __init__(self, app: App, wdg_timeout_ticks: int = 5,
                  com_tx: Callable[[int], None] | None = None) -> None:
         self.app = app
@@ -69,7 +79,8 @@ class Executive:
         else:
             self.wdg_counter -= 1
         if self.wdg_counter <= 0:
-            self.wdg_trips += 1
+            if self.wdg_trips < U32_MAX >> 1:
+                self.wdg_trips += 1
             self.wdg_counter = self.wdg_timeout_ticks
             self._safe(t, FAIL_WATCHDOG)
         if self.com_tx is not None:  # last: the frames carry this tick's final outputs
@@ -80,7 +91,8 @@ class Executive:
         try:
             task(t)
         except Exception as exc:  # noqa: BLE001 - the tick must never raise
-            self.task_errors += 1
+            if self.task_errors < U32_MAX >> 1:
+                self.task_errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"
             self._safe(t, FAIL_TASK_EXCEPTION)
 

@@ -1,32 +1,39 @@
-"""Fixed-point primitives shared by every ECU target.
+"""Fixed-point primitives shared by every ECU target: the one rounding rule and saturation.
 
-Everything the control tick calls is built from these functions. They work on Python ``int``
-only and never produce a float.
+Everything the control tick computes with a product, a shift or a division goes through these
+functions. They work on Python ``int`` only and never produce a float.
 
-Conventions (one place, used everywhere):
+Conventions (one place):
 
 * A signal ``x`` in format Qn stores ``raw = phys * 2**n``; names carry the format:
   ``pos_pct_q8`` is a position in percent times 256, ``i_a_q10`` a current in amperes times
   1024, ``duty_q15`` a duty cycle times 32768. Bus-side integers end in ``_raw``.
-* **Rounding rule: round half up** (ties go towards +infinity), implemented as an arithmetic
-  right shift of ``x + 2**(s-1)``: ``rshift_round(x, s) == floor(x / 2**s + 1/2)``. It is the
-  rule of every shift, multiply and divide below; there is no other rounding in the firmware.
-  (cantools rounds half to even when it scales, Python's ``round`` likewise; the firmware never
-  relies on either.)
-* **Saturation policy:** results are clamped to the signed width of their container (32 bit
-  unless a narrower width is asked for) instead of wrapping, as ARM ``QADD``/``SSAT`` do.
-  Accumulators are 64 bit (``sat64``) where a product of two 32-bit values is summed.
+* **Widths** (``canlayer.intwidth``): every named value has a declared C width (``I16`` ..
+  ``I64``, ``U8`` .. ``U64``; ``int`` is ``I32``), every expression is evaluated in a 64-bit
+  accumulator. The test suite runs the tick code in the width-checked mode, which asserts both.
+* **Rounding rule: round half up** (ties towards +infinity): ``rshift_round(x, s) ==
+  floor(x / 2**s + 1/2)``, computed as ``(x >> s) + bit s-1 of x`` so that it cannot overflow
+  the accumulator. It is the rule of every shift, multiply and divide below. Named exceptions
+  (each floors on purpose, where it stands): ``isqrt`` (the integer square root is the floor by
+  definition) and the two halvings in the reference shaper (``firmware/common/blocks/shaper.py``:
+  the brakeable speed and the per-tick advance are kept conservative, never rounded up past
+  what braking allows). cantools rounds half to even when it scales, Python's ``round``
+  likewise; the firmware never relies on either.
+* **Saturation policy:** a result is clamped to the signed width of its container (32 bit
+  unless a narrower or wider one is asked for) instead of wrapping, as ARM ``QADD``/``SSAT``
+  do. Products of two 32-bit values are formed exactly in 64 bits (``mul_q``) before the shift.
 """
+# fxp: tick
 
 from __future__ import annotations
 
-INT16_MIN = -(1 << 15)
-INT16_MAX = (1 << 15) - 1
-INT32_MIN = -(1 << 31)
-INT32_MAX = (1 << 31) - 1
-INT64_MIN = -(1 << 63)
-INT64_MAX = (1 << 63) - 1
-UINT16_MAX = (1 << 16) - 1
+from canlayer.intwidth import I32, I64, U32, WIDTH_RANGES
+
+INT16_MIN, INT16_MAX = WIDTH_RANGES["I16"]
+INT32_MIN, INT32_MAX = WIDTH_RANGES["I32"]
+INT64_MIN, INT64_MAX = WIDTH_RANGES["I64"]
+SIGNED_LIMITS = {8: WIDTH_RANGES["I8"], 16: WIDTH_RANGES["I16"], 32: WIDTH_RANGES["I32"],
+                 64: WIDTH_RANGES["I64"]}
 
 Q8_ONE = 1 << 8
 Q10_ONE = 1 << 10
@@ -34,7 +41,7 @@ Q15_ONE = 1 << 15
 Q16_ONE = 1 << 16
 
 
-def sat(x: int, lo: int, hi: int) -> int:
+def sat(x: I64, lo: I64, hi: I64) -> I64:
     """Clamp ``x`` into ``[lo, hi]``."""
     if x < lo:
         return lo
@@ -43,10 +50,11 @@ def sat(x: int, lo: int, hi: int) -> int:
     return x
 
 
-def sat_bits(x: int, bits: int) -> int:
-    """Clamp ``x`` into the range of a signed ``bits``-wide integer."""
-    hi = (1 << (bits - 1)) - 1
-    lo = -hi - 1
+def sat_bits(x: I64, bits: int) -> I64:
+    """Clamp ``x`` into the range of a signed ``bits``-wide integer (8, 16, 32 or 64)."""
+    lo: I64
+    hi: I64
+    lo, hi = SIGNED_LIMITS[bits]
     if x < lo:
         return lo
     if x > hi:
@@ -54,7 +62,7 @@ def sat_bits(x: int, bits: int) -> int:
     return x
 
 
-def sat16(x: int) -> int:
+def sat16(x: I64) -> I32:
     if x < INT16_MIN:
         return INT16_MIN
     if x > INT16_MAX:
@@ -62,7 +70,7 @@ def sat16(x: int) -> int:
     return x
 
 
-def sat32(x: int) -> int:
+def sat32(x: I64) -> I32:
     if x < INT32_MIN:
         return INT32_MIN
     if x > INT32_MAX:
@@ -70,44 +78,38 @@ def sat32(x: int) -> int:
     return x
 
 
-def sat64(x: int) -> int:
-    if x < INT64_MIN:
-        return INT64_MIN
-    if x > INT64_MAX:
-        return INT64_MAX
-    return x
+def add_sat(a: I32, b: I32) -> I32:
+    """Saturating 32-bit ``a + b`` (``QADD``)."""
+    return sat32(a + b)
 
 
-def add_sat(a: int, b: int, bits: int = 32) -> int:
-    """Saturating ``a + b`` in a signed ``bits``-wide container."""
-    return sat_bits(a + b, bits)
+def sub_sat(a: I32, b: I32) -> I32:
+    """Saturating 32-bit ``a - b`` (``QSUB``)."""
+    return sat32(a - b)
 
 
-def sub_sat(a: int, b: int, bits: int = 32) -> int:
-    """Saturating ``a - b`` in a signed ``bits``-wide container."""
-    return sat_bits(a - b, bits)
+def rshift_round(x: I64, s: int) -> I64:
+    """``x / 2**s`` rounded half up (``s >= 0``; ``s == 0`` returns ``x``).
 
-
-def rshift_round(x: int, s: int) -> int:
-    """``x / 2**s`` rounded half up; ``s == 0`` returns ``x``; negative ``s`` shifts left."""
+    ``(x >> s) + ((x >> (s - 1)) & 1)``: the floor plus the first dropped bit, which is the
+    rule's tie-up without the ``x + 2**(s-1)`` that could overflow at the top of I64.
+    """
     if s > 0:
-        return (x + (1 << (s - 1))) >> s
-    if s < 0:
-        return x << -s
+        return (x >> s) + ((x >> (s - 1)) & 1)
     return x
 
 
-def mul_q(a: int, b: int, shift: int, bits: int = 32) -> int:
+def mul_q(a: I32, b: I32, shift: int, bits: int = 32) -> I64:
     """Saturating ``a * b / 2**shift`` rounded half up.
 
-    The product is formed exactly (a 64-bit multiply on the target) before the shift, so the only
-    error is the final rounding: at most 1/2 LSB.
+    The product of two 32-bit values is formed exactly in 64 bits (a ``SMULL`` on the target)
+    before the shift, so the only error is the final rounding: at most 1/2 LSB.
     """
     return sat_bits(rshift_round(a * b, shift), bits)
 
 
-def div_round(num: int, den: int, bits: int = 32) -> int:
-    """Saturating ``num / den`` rounded half up (``den`` may be negative, never zero).
+def div_round(num: I64, den: I64, bits: int = 32) -> I64:
+    """Saturating ``num / den`` rounded half up (``den`` may be negative; ``|den| < 2**62``).
 
     ``den == 0`` gives the saturated value with the sign of ``num`` (0 for ``num == 0``), the
     defined safe result an ECU's division routine returns instead of trapping.
@@ -115,18 +117,21 @@ def div_round(num: int, den: int, bits: int = 32) -> int:
     if den == 0:
         if num == 0:
             return 0
-        return sat_bits(INT64_MAX if num > 0 else INT64_MIN, bits)
+        lo: I64
+        hi: I64
+        lo, hi = SIGNED_LIMITS[bits]
+        return hi if num > 0 else lo
     if den < 0:
-        num, den = -num, -den
-    return sat_bits((2 * num + den) // (2 * den), bits)
+        den = -den
+        num = -num if num > INT64_MIN else INT64_MAX
+    q: I64 = num // den  # floor
+    r: I64 = num % den  # 0 <= r < den: no q * den, which could leave I64 near its ends
+    if r + r >= den:
+        q += 1
+    return sat_bits(q, bits)
 
 
-def requant(x: int, q_from: int, q_to: int, bits: int = 32) -> int:
-    """Change the format of ``x`` from Q``q_from`` to Q``q_to`` (rounded half up, saturated)."""
-    return sat_bits(rshift_round(x, q_from - q_to), bits)
-
-
-def sign(x: int) -> int:
+def sign(x: I64) -> int:
     """-1, 0 or +1."""
     if x > 0:
         return 1
@@ -135,12 +140,7 @@ def sign(x: int) -> int:
     return 0
 
 
-def abs_sat(x: int, bits: int = 32) -> int:
-    """``|x|`` saturated (``|INT_MIN|`` does not fit, as on the target)."""
-    return sat_bits(-x if x < 0 else x, bits)
-
-
-def lerp_table(x: int, x0: int, dx_log2: int, table: tuple[int, ...]) -> int:
+def lerp_table(x: I64, x0: I64, dx_log2: int, table: tuple[int, ...]) -> I32:
     """Piecewise-linear lookup on an equally spaced axis ``x0 + i * 2**dx_log2``.
 
     Outside the axis the end values hold (no extrapolation). Interpolation rounds half up.
@@ -155,17 +155,17 @@ def lerp_table(x: int, x0: int, dx_log2: int, table: tuple[int, ...]) -> int:
     return y0 + rshift_round((table[i + 1] - y0) * frac, dx_log2)
 
 
+def isqrt(n: I64) -> U32:
+    """Floor of the square root of ``n`` (0 for ``n <= 0``): Newton's iteration on integers.
 
-def isqrt(n: int) -> int:
-    """Floor of the square root of ``n >= 0`` (Newton's iteration on integers; 0 for n <= 0).
-
-    Integer-only so the tick can use it (the target would use a CLZ-seeded loop).
+    The named exception to the rounding rule: an integer square root is the floor by definition
+    (the target would use a CLZ-seeded loop).
     """
     if n <= 0:
         return 0
-    x = 1 << ((n.bit_length() + 1) >> 1)
+    x: I64 = 1 << ((n.bit_length() + 1) >> 1)
     while True:
-        y = (x + n // x) >> 1
+        y: I64 = (x + n // x) >> 1
         if y >= x:
             return x
         x = y

@@ -10,7 +10,7 @@ the DBC, never from a copy.
 * LIMP: latched safe state until reset: outputs off (throttle: H-bridge off, the spring returns
   the plate to limp-home).
 """
-# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
+# fxp: tick
 
 from __future__ import annotations
 

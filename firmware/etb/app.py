@@ -15,11 +15,12 @@ The RAM outputs (``duty_q15``, ``hbridge_enable``, the status values) are the va
 signal map (``firmware/etb/signals.py``) binds to the transmitted signals; COM transmit reads
 them after the tasks.
 """
-# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
+# fxp: tick
 
 from __future__ import annotations
 
 from canlayer.com import ComRx
+from canlayer.intwidth import I16, I32, I64, U8, U16
 from firmware.common.blocks.feedforward import inertia_ff
 from firmware.common.blocks.filters import lowpass_init, lowpass_out
 from firmware.common.blocks.friction import friction_comp, plate_velocity_step
@@ -28,7 +29,7 @@ from firmware.common.blocks.shaper import ShaperState, shaper_reset, shaper_step
 from firmware.common.blocks.velocity import VelocityState, velocity_step
 from firmware.common.dtc import DtcMemory
 from firmware.common.executive import FAIL_WATCHDOG
-from firmware.common.fixedpoint import sat
+from firmware.common.fixedpoint import add_sat, sat
 from firmware.common.states import STATE_INIT, STATE_LIMP, STATE_RUN
 from firmware.etb.blocks import (
     DS_IMPLAUSIBLE,
@@ -78,7 +79,30 @@ DEMAND_MAX_Q8 = 100 * 256  # 100 % of travel
 
 
 class EtbApp:
-    """The ETB application, built on the node's COM receive (``com_rx``)."""
+    """The ETB application, built on the node's COM receive (``com_rx``).
+
+    The RAM variables below carry their declared widths (the width-checked mode enforces them on
+    every store): positions, setpoint and reference are I16 Q8 % (-128 .. 128 %), currents I32
+    Q10 A (saturated to the current limit), duty I16 Q15.
+    """
+
+    ecu_state: U8
+    limp_tick: I32
+    pos_pct_q8: I16
+    pos1_pct_q8: I16
+    pos2_pct_q8: I16
+    demand_pct_q8: I16
+    ref_pct_q8: I16
+    i_meas_a_q10: I16
+    vbat_v_q8: U16
+    i_cmd_a_q10: I32
+    i_ff_a_q10: I32
+    i_fric_a_q10: I32
+    duty_q15: I16
+    hbridge_enable: U8
+    valid_ticks: I32
+    sat_dir: I32
+    s_v_plan: I64
 
     def __init__(self, cal: EtbCal, com_rx: ComRx) -> None:
         self.cal = cal
@@ -129,7 +153,10 @@ class EtbApp:
                 # A fault found before the first engagement is a fault: show LIMP, not INIT.
                 self._enter_limp(tick)
             else:
-                self.valid_ticks = self.valid_ticks + 1 if sensors_ok else 0
+                if not sensors_ok:
+                    self.valid_ticks = 0
+                elif self.valid_ticks < self.cal.init_valid_ticks:
+                    self.valid_ticks += 1
                 if self.valid_ticks >= self.cal.init_valid_ticks and self.dtc.mask == 0:
                     self._engage()
                     self.ecu_state = STATE_RUN
@@ -240,12 +267,12 @@ class EtbApp:
         e = r - pos
         i_ff = spring_ff(cal.spring, r)
         if cal.ff_dynamic_enable:
-            i_ff += inertia_ff(cal.inertia, v_ref, a_ref)
+            i_ff = add_sat(i_ff, inertia_ff(cal.inertia, v_ref, a_ref))
         self.s_v_plan = plate_velocity_step(cal.friction, self.s_v_plan, v_ref)
         i_fric = friction_comp(cal.friction, v_f, v_ref, e, lowpass_out(self.s_v_plan))
         i_pid = pid_step(cal.pid, self.s_pid, e, v_ref, v_d, self.sat_dir)
         lim = cal.i_limit_q10
-        i_raw = i_pid + i_ff + i_fric
+        i_raw: I64 = i_pid + i_ff + i_fric
         i_cmd = sat(i_raw, -lim, lim)
         duty, duty_sat = current_pi_step(
             cal.current, self.s_cur, i_cmd, self.i_meas_a_q10, v_ref, self.vbat_v_q8

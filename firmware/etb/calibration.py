@@ -27,6 +27,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from canlayer.intwidth import I16, I32, RecordError, check_record
 from canlayer.timebase import TICK_HZ, TICK_S
 from firmware.common.blocks.feedforward import InertiaFfParams
 from firmware.common.blocks.filters import ALPHA_EXACT_MIN_Q15
@@ -38,6 +39,7 @@ from firmware.common.params import (
     CalibrationError,
     Param,
     ParamSet,
+    Rule,
     at_most,
     enum,
     flag,
@@ -50,6 +52,7 @@ from firmware.common.params import (
 from firmware.etb.blocks import CurrentPiParams, DualSensorParams, SpringFfParams
 
 T_S = TICK_S
+TPS_MIN_SPAN_COUNTS = 1000  # of 4095: the 0.5..4.5 V default spans 3276
 
 
 PLANT = "plant model"
@@ -196,6 +199,11 @@ PARAMS = ParamSet(
         less_than("tps_range_lo", "tps_range_hi"),
         not_equal("tps1_count_0", "tps1_count_100", "equal counts give TPS1 no slope"),
         not_equal("tps2_count_0", "tps2_count_100", "equal counts give TPS2 no slope"),
+        # A pot spanning fewer counts resolves less than 0.1 % per count, and its gain (100 %
+        # Q8 per count, Q16) would grow past what the firmware's 32-bit gain holds near 0 span.
+        *(Rule((a, b), lambda x, y: abs(y - x) >= TPS_MIN_SPAN_COUNTS,
+               f"{{{a}}} and {{{b}}} must be at least {TPS_MIN_SPAN_COUNTS} counts apart")
+          for a, b in (("tps1_count_0", "tps1_count_100"), ("tps2_count_0", "tps2_count_100"))),
         *(within(n, "tps_range_lo", "tps_range_hi", "a calibration point must be a valid count")
           for n in ("tps1_count_0", "tps1_count_100", "tps2_count_0", "tps2_count_100")),
         at_most("friction_fc_a", "friction_fs_a", "static friction is at least Coulomb"),
@@ -256,8 +264,13 @@ def design_pid(v: Mapping[str, float | int]) -> PidDesign:
 
 @dataclass(frozen=True)
 class EtbCal:
-    values: Mapping[str, float | int]
-    pid_design: PidDesign
+    """The integer calibration the ECU's tick reads: parameter records and ints only.
+
+    Every field of every record is an ``int`` of its declared width, checked when it is built
+    (``canlayer.intwidth.check_record``): a float or an out-of-width value is refused there and
+    cannot reach the tick. The physical values and the PID design stay offline
+    (:func:`design`)."""
+
     vel_d: VelocityParams
     vel_fric: VelocityParams
     shaper: ShaperParams
@@ -265,12 +278,25 @@ class EtbCal:
     current: CurrentPiParams
     spring: SpringFfParams
     inertia: InertiaFfParams
-    ff_dynamic_enable: int
+    ff_dynamic_enable: bool
     friction: FrictionParams
     tps: DualSensorParams
-    i_limit_q10: int
-    rx_timeout_periods: int
-    init_valid_ticks: int
+    i_limit_q10: I16
+    rx_timeout_periods: I32
+    init_valid_ticks: I32
+
+
+@dataclass(frozen=True)
+class EtbDesign:
+    """The offline side of a calibration: resolved physical values and the PID design."""
+
+    values: Mapping[str, float | int]
+    pid: PidDesign
+
+
+def design(overrides: Mapping[str, object] | None = None) -> EtbDesign:
+    v = resolve(overrides)
+    return EtbDesign(v, design_pid(v))
 
 
 STRIBECK_TABLE_LEN = 33
@@ -354,9 +380,7 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> EtbCal:
         plaus_q8=q(v["tps_plaus_pct"], 8),
         plaus_ticks=q(v["tps_plaus_ms"], 0),
     )
-    return EtbCal(
-        values=v,
-        pid_design=d,
+    cal = EtbCal(
         vel_d=VelocityParams(alpha_q15(d.d_filter_tau_s, "derivative filter (PID design)")),
         vel_fric=VelocityParams(alpha_q15(v["vel_fric_tau_ms"] * 1e-3, "vel_fric_tau_ms")),
         shaper=shaper,
@@ -371,3 +395,9 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> EtbCal:
         rx_timeout_periods=int(v["rx_timeout_periods"]),
         init_valid_ticks=q(v["init_valid_ms"], 0),
     )
+    try:
+        check_record(cal, "EtbCal")
+    except RecordError as exc:
+        raise CalibrationError(f"the calibration does not fit the firmware's widths: {exc}") \
+            from None
+    return cal

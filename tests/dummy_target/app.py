@@ -1,5 +1,5 @@
 """The dummy ECU: ``speed = (setpoint - position) >> gain_shift`` (Q8), integer-only."""
-# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
+# fxp: tick
 
 from __future__ import annotations
 

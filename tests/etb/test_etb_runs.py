@@ -11,7 +11,7 @@ import pytest
 from hilrun import payloads, run_scenario
 
 import hil.nodes
-from firmware.etb.calibration import build_calibration
+from firmware.etb.calibration import build_calibration, design
 from firmware.node import make_ecu
 from plant_emulator.etb.params import DEFAULT_ETB
 
@@ -153,9 +153,9 @@ def test_friction_boundary_without_integrator(tmp_path):
     sets = {"pos_i_enable": 0.0, "shaper_enable": 0.0}
     m, _ = run_scenario(tmp_path / "b", profile="step", duration_s=3.0, seed=0,
                         compensation="off", sets=sets)
-    cal = build_calibration(sets)
+    d = design(sets)
     fc_a = DEFAULT_ETB.coulomb / DEFAULT_ETB.km  # plant truth, in current units
-    predicted = fc_a / (cal.pid_design.kp_a_pct + cal.values["ff_spring_k_a_pct"])
+    predicted = fc_a / (d.pid.kp_a_pct + d.values["ff_spring_k_a_pct"])
     assert m["steady_state_error_pct"] == pytest.approx(predicted, rel=0.2)
     # and the integrator removes it
     m_i, _ = run_scenario(tmp_path / "i", profile="step", duration_s=3.0, seed=0,

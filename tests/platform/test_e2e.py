@@ -46,7 +46,7 @@ def test_module_is_integer_only() -> None:
             assert node.id not in {"float", "round"}, node.lineno
         if isinstance(node, ast.Import | ast.ImportFrom):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module]
-            assert all(n == "__future__" for n in names), names
+            assert all(n in ("__future__", "canlayer.intwidth") for n in names), names
 
 
 def test_crc8_autosar_check_value() -> None:

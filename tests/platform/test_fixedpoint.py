@@ -15,6 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from canlayer import checked
 from firmware.common.blocks.filters import (
     ALPHA_EXACT_MIN_Q15,
     FILT_EXTRA_BITS,
@@ -29,18 +30,15 @@ from firmware.common.fixedpoint import (
     INT32_MIN,
     INT64_MAX,
     INT64_MIN,
-    abs_sat,
     add_sat,
     div_round,
     isqrt,
     lerp_table,
     mul_q,
-    requant,
     rshift_round,
     sat,
     sat16,
     sat32,
-    sat64,
     sat_bits,
     sign,
     sub_sat,
@@ -49,8 +47,16 @@ from firmware.etb.calibration import CalibrationError, build_calibration
 
 HALF = Fraction(1, 2)
 BITS = st.sampled_from([8, 16, 32, 64])
-BIG = st.integers(min_value=-(1 << 80), max_value=1 << 80)
-I32 = st.integers(min_value=INT32_MIN, max_value=INT32_MAX)
+
+
+def edgy(lo: int, hi: int) -> st.SearchStrategy[int]:
+    """Integers of ``[lo, hi]`` with the extremes and their neighbours drawn often."""
+    specials = [v for v in (lo, lo + 1, -1, 0, 1, hi - 1, hi) if lo <= v <= hi]
+    return st.one_of(st.integers(lo, hi), st.sampled_from(specials))
+
+
+I32 = edgy(INT32_MIN, INT32_MAX)
+I64 = edgy(INT64_MIN, INT64_MAX)
 
 
 def round_half_up(v: Fraction) -> int:
@@ -67,15 +73,24 @@ def clamp(x: int, bits: int) -> int:
     return min(max(x, lo), hi)
 
 
+def test_the_primitives_run_width_checked() -> None:
+    """The suite runs the tick code width-checked (tests/conftest.py): these tests exercise the
+    checked primitives, so an input outside a declared width would be a WidthError here."""
+    from firmware.common import fixedpoint
+
+    assert checked.is_checked(fixedpoint)
+    with pytest.raises(checked.WidthError, match="I64 parameter 'x' of rshift_round"):
+        rshift_round(1 << 63, 1)
+    with pytest.raises(checked.WidthError, match="I32 parameter 'a' of mul_q"):
+        mul_q(1 << 31, 1, 0)
+    checked.reset()
+
+
 # --------------------------------------------------------------------------- rshift_round
-@given(x=BIG, s=st.integers(min_value=0, max_value=90))
+@given(x=I64, s=st.integers(min_value=0, max_value=63))
 def test_rshift_round_is_floor_of_x_over_2s_plus_half(x: int, s: int) -> None:
+    """Exact on the whole I64 range, the top included: no x + 2**(s-1) that could overflow."""
     assert rshift_round(x, s) == round_half_up(Fraction(x, 1 << s))
-
-
-@given(x=BIG, s=st.integers(min_value=1, max_value=40))
-def test_rshift_round_negative_shift_is_exact_left_shift(x: int, s: int) -> None:
-    assert rshift_round(x, -s) == x * (1 << s)
 
 
 def test_rshift_round_ties_go_up() -> None:
@@ -84,10 +99,11 @@ def test_rshift_round_ties_go_up() -> None:
     assert rshift_round(-384, 8) == -1  # -1.5
     assert rshift_round(384, 8) == 2  # 1.5
     assert rshift_round(383, 8) == 1
+    assert rshift_round(INT64_MAX, 1) == 1 << 62  # (2^63 - 1) / 2 = 2^62 - 1/2 -> 2^62
 
 
 # --------------------------------------------------------------------------- mul_q
-@given(a=BIG, b=BIG, shift=st.integers(min_value=0, max_value=64), bits=BITS)
+@given(a=I32, b=I32, shift=st.integers(min_value=0, max_value=62), bits=BITS)
 def test_mul_q_is_exactly_rounded_and_saturated(a: int, b: int, shift: int, bits: int) -> None:
     exact = Fraction(a * b, 1 << shift)
     got = mul_q(a, b, shift, bits)
@@ -106,17 +122,22 @@ def test_mul_q_default_container_is_32_bit(a: int, b: int, shift: int) -> None:
 
 
 # --------------------------------------------------------------------------- div_round
-@given(num=BIG, den=BIG.filter(lambda d: d != 0), bits=BITS)
+DEN = edgy(-(1 << 62) + 1, (1 << 62) - 1).filter(lambda d: d != 0)
+
+
+@given(num=I64, den=DEN, bits=BITS)
 def test_div_round_is_exactly_rounded_and_saturated(num: int, den: int, bits: int) -> None:
     exact = Fraction(num, den)
     got = div_round(num, den, bits)
+    if num == INT64_MIN and den < 0:  # -INT64_MIN does not fit: taken as INT64_MAX
+        exact = Fraction(INT64_MAX, -den)
     assert got == clamp(round_half_up(exact), bits)
     lo, hi = rng(bits)
     if lo <= round_half_up(exact) <= hi:
         assert abs(got - exact) <= HALF
 
 
-@given(num=BIG, bits=BITS)
+@given(num=I64, bits=BITS)
 def test_div_round_by_zero_saturates_with_sign_of_num(num: int, bits: int) -> None:
     lo, hi = rng(bits)
     expected = 0 if num == 0 else (hi if num > 0 else lo)
@@ -137,28 +158,15 @@ def test_div_round_hand_cases() -> None:
 
 
 # --------------------------------------------------------------------------- add/sub
-def _container_ints(bits: int) -> st.SearchStrategy[int]:
-    lo, hi = rng(bits)
-    return st.one_of(
-        st.integers(min_value=lo, max_value=hi),
-        st.sampled_from([lo, lo + 1, -1, 0, 1, hi - 1, hi]),
-    )
-
-
-@pytest.mark.parametrize("bits", [16, 32])
-@given(data=st.data())
-def test_add_sub_sat_never_wrap(bits: int, data: st.DataObject) -> None:
-    a = data.draw(_container_ints(bits))
-    b = data.draw(_container_ints(bits))
-    lo, hi = rng(bits)
-    s = add_sat(a, b, bits)
-    d = sub_sat(a, b, bits)
-    assert s == clamp(a + b, bits)
-    assert d == clamp(a - b, bits)
+@given(a=I32, b=I32)
+def test_add_sub_sat_never_wrap(a: int, b: int) -> None:
+    s = add_sat(a, b)
+    d = sub_sat(a, b)
+    assert s == clamp(a + b, 32)
+    assert d == clamp(a - b, 32)
     # no wrap-around: the sign of the saturated result is the sign of the exact result
     assert sign(s) == sign(a + b)
     assert sign(d) == sign(a - b)
-    assert lo <= s <= hi and lo <= d <= hi
 
 
 def test_add_sub_sat_edges() -> None:
@@ -166,24 +174,10 @@ def test_add_sub_sat_edges() -> None:
     assert add_sat(INT32_MIN, -1) == INT32_MIN
     assert sub_sat(INT32_MIN, 1) == INT32_MIN
     assert sub_sat(0, INT32_MIN) == INT32_MAX
-    assert add_sat(INT16_MAX, INT16_MAX, 16) == INT16_MAX
-    assert sub_sat(INT16_MIN, INT16_MAX, 16) == INT16_MIN
 
 
-# --------------------------------------------------------------------------- requant / sat
-@given(
-    x=BIG,
-    q_from=st.integers(min_value=0, max_value=40),
-    q_to=st.integers(min_value=0, max_value=40),
-    bits=BITS,
-)
-def test_requant_is_exactly_rounded_and_saturated(x: int, q_from: int, q_to: int,
-                                                  bits: int) -> None:
-    exact = Fraction(x) * Fraction(2) ** (q_to - q_from)
-    assert requant(x, q_from, q_to, bits) == clamp(round_half_up(exact), bits)
-
-
-@given(x=BIG, bits=st.integers(min_value=2, max_value=80))
+# --------------------------------------------------------------------------- sat
+@given(x=I64, bits=BITS)
 def test_sat_bits_clamps_to_signed_range(x: int, bits: int) -> None:
     lo, hi = rng(bits)
     got = sat_bits(x, bits)
@@ -191,34 +185,24 @@ def test_sat_bits_clamps_to_signed_range(x: int, bits: int) -> None:
     assert got == (x if lo <= x <= hi else lo if x < lo else hi)
 
 
-@given(x=BIG)
+@given(x=I64)
 def test_fixed_width_sat_helpers(x: int) -> None:
     assert sat16(x) == sat_bits(x, 16) == clamp(x, 16)
     assert sat32(x) == sat_bits(x, 32) == clamp(x, 32)
-    assert sat64(x) == sat_bits(x, 64) == min(max(x, INT64_MIN), INT64_MAX)
     assert sat(x, -7, 9) == min(max(x, -7), 9)
     assert sign(x) == (x > 0) - (x < 0)
-
-
-@given(x=BIG, bits=BITS)
-def test_abs_sat(x: int, bits: int) -> None:
-    assert abs_sat(x, bits) == clamp(abs(x), bits)
-
-
-def test_abs_sat_of_int_min_does_not_wrap() -> None:
-    assert abs_sat(INT32_MIN) == INT32_MAX
-    assert abs_sat(INT16_MIN, 16) == INT16_MAX
+    assert (INT16_MIN, INT16_MAX) == rng(16)
 
 
 # --------------------------------------------------------------------------- isqrt
-@given(n=st.integers(min_value=0, max_value=1 << 300))
-def test_isqrt_is_floor_sqrt_for_big_ints(n: int) -> None:
+@given(n=edgy(0, INT64_MAX))
+def test_isqrt_is_floor_sqrt_on_the_whole_i64_range(n: int) -> None:
     r = isqrt(n)
     assert r * r <= n < (r + 1) * (r + 1)
     assert r == math.isqrt(n)
 
 
-@given(n=st.integers(min_value=0, max_value=1 << 64))
+@given(n=st.integers(min_value=0, max_value=(1 << 31) - 1))
 def test_isqrt_exact_squares_and_neighbours(n: int) -> None:
     assert isqrt(n * n) == n
     if n > 0:
@@ -226,7 +210,7 @@ def test_isqrt_exact_squares_and_neighbours(n: int) -> None:
     assert isqrt(n * n + 2 * n) == n  # (n+1)^2 - 1
 
 
-@given(n=st.integers(max_value=0, min_value=-(1 << 80)))
+@given(n=edgy(INT64_MIN, 0))
 def test_isqrt_of_non_positive_is_zero(n: int) -> None:
     assert isqrt(n) == 0
 
@@ -260,7 +244,7 @@ def test_lerp_table_hits_every_point(t: tuple[int, int, tuple[int, ...]]) -> Non
         assert lerp_table(x0 + (i << dx_log2), x0, dx_log2, tab) == y
 
 
-@given(t=tables(), beyond=st.integers(0, 1 << 40))
+@given(t=tables(), beyond=st.integers(0, 1 << 31))
 def test_lerp_table_holds_at_both_ends(t: tuple[int, int, tuple[int, ...]], beyond: int) -> None:
     x0, dx_log2, tab = t
     x_last = x0 + ((len(tab) - 1) << dx_log2)
@@ -311,7 +295,7 @@ def test_lowpass_converges_exactly_to_constant_input(alpha: int, x0: int, x: int
     assert lowpass_out(state) == x  # no fixed-point dead zone
 
 
-@given(x=st.integers(-(1 << 30), 1 << 30))
+@given(x=I32)
 def test_lowpass_init_outputs_input_at_once(x: int) -> None:
     s = lowpass_init(x)
     assert lowpass_out(s) == x

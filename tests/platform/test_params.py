@@ -399,14 +399,14 @@ def test_default_calibration_records_are_pinned():
                                        gain2_q16=-512125, range_lo=205, range_hi=3890,
                                        plaus_q8=1280, plaus_ticks=20)
     assert (cal.i_limit_q10, cal.rx_timeout_periods, cal.init_valid_ticks) == (8192, 10, 20)
-    assert dataclasses.astuple(cal.pid_design) == pytest.approx(
+    assert dataclasses.astuple(calibration.design().pid) == pytest.approx(
         (0.02268008669239762,
          0.22418795371056632, 0.008709710711366213, 0.002180151530503212),
         rel=1e-15)
     # every integer record field is an int (flags/enums resolve to ints, not floats)
     for f in dataclasses.fields(cal):
         rec = getattr(cal, f.name)
-        if dataclasses.is_dataclass(rec) and f.name != "pid_design":
+        if dataclasses.is_dataclass(rec):
             for g in dataclasses.fields(rec):
                 val = getattr(rec, g.name)
                 assert all(type(x) is int for x in (val if isinstance(val, tuple) else (val,)))

@@ -1,12 +1,13 @@
 """Friction compensator: off, Coulomb ``Fc sign(v)`` or the Stribeck curve, in current units."""
-# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
+# fxp: tick
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from canlayer.intwidth import I16, I32, I64, U8
 from firmware.common.blocks.filters import lowpass_step
-from firmware.common.fixedpoint import rshift_round
+from firmware.common.fixedpoint import lerp_table, rshift_round
 
 FRICTION_OFF = 0
 FRICTION_COULOMB = 1
@@ -36,24 +37,24 @@ class FrictionParams:
     faster than the dead band, so the curve would never act.
     """
 
-    mode: int
-    fc_q10: int
-    fs_q10: int
-    v_db_q8: int
-    e_db_q8: int
-    table_dx_log2: int
-    stribeck_q15: tuple[int, ...]
-    plan_alpha_q15: int
+    mode: U8
+    fc_q10: I16
+    fs_q10: I16
+    v_db_q8: I32
+    e_db_q8: I32
+    table_dx_log2: U8
+    stribeck_q15: tuple[I32, ...]
+    plan_alpha_q15: I32
 
 
-def plate_velocity_step(p: FrictionParams, state: int, v_ref_q8: int) -> int:
+def plate_velocity_step(p: FrictionParams, state: I64, v_ref_q8: I32) -> I64:
     """Advance the planned plate velocity (filter state) by one tick: ``v_ref`` through the
     closed-loop lag. Read it with ``lowpass_out``; start it with ``lowpass_init(0)``."""
     return lowpass_step(state, v_ref_q8, p.plan_alpha_q15)
 
 
-def friction_comp(p: FrictionParams, v_meas_q8: int, v_ref_q8: int, e_q8: int,
-                  v_plan_q8: int | None = None) -> int:
+def friction_comp(p: FrictionParams, v_meas_q8: I32, v_ref_q8: I32, e_q8: I32,
+                  v_plan_q8: I32 | None = None) -> I32:
     """Compensation current (A Q10).
 
     ``v_plan_q8``: the planned plate velocity (%/s Q8) at which the Stribeck curve is
@@ -62,6 +63,7 @@ def friction_comp(p: FrictionParams, v_meas_q8: int, v_ref_q8: int, e_q8: int,
     """
     if p.mode == FRICTION_OFF:
         return 0
+    speed: I64  # |INT32_MIN| does not fit I32
     if v_meas_q8 > p.v_db_q8 or v_meas_q8 < -p.v_db_q8:
         direction = 1 if v_meas_q8 > 0 else -1
         speed = v_meas_q8 if v_meas_q8 > 0 else -v_meas_q8
@@ -76,11 +78,5 @@ def friction_comp(p: FrictionParams, v_meas_q8: int, v_ref_q8: int, e_q8: int,
         speed = v if v > 0 else -v
     if p.mode == FRICTION_COULOMB:
         return direction * p.fc_q10
-    tab = p.stribeck_q15
-    i = speed >> p.table_dx_log2
-    if i >= len(tab) - 1:
-        w = tab[-1]
-    else:
-        frac = speed - (i << p.table_dx_log2)
-        w = tab[i] + rshift_round((tab[i + 1] - tab[i]) * frac, p.table_dx_log2)
+    w = lerp_table(speed, 0, p.table_dx_log2, p.stribeck_q15)  # exp(-(v/vs)^2), Q15
     return direction * (p.fc_q10 + rshift_round((p.fs_q10 - p.fc_q10) * w, 15))

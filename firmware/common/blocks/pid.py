@@ -1,11 +1,12 @@
 """Parallel PID with derivative on the measured velocity and conditional-integration anti-windup."""
-# fxp: tick  (runs in the ECU tick: integer-only, width-checked in the test suite)
+# fxp: tick
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from firmware.common.fixedpoint import rshift_round, sat
+from canlayer.intwidth import I16, I32
+from firmware.common.fixedpoint import mul_q, rshift_round, sat, sub_sat
 
 
 @dataclass(frozen=True, slots=True)
@@ -17,22 +18,22 @@ class PidParams:
     clears the integrator (a P+D loop, used to show the friction boundary).
     """
 
-    kp_q16: int
-    ki_t_q32: int
-    kd_q20: int
-    i_enable: int
-    out_min_q10: int
-    out_max_q10: int
+    kp_q16: I32
+    ki_t_q32: I32
+    kd_q20: I32
+    i_enable: bool
+    out_min_q10: I16
+    out_max_q10: I16
 
 
 @dataclass(slots=True)
 class PidState:
-    int_q26: int = 0
+    int_q26: I32 = 0  # clamped to the output limits << 16: at most 2^15 << 16 = 2^31 - 1
 
 
 def pid_step(
-    p: PidParams, s: PidState, e_q8: int, v_ref_q8: int, v_meas_q8: int, sat_dir: int
-) -> int:
+    p: PidParams, s: PidState, e_q8: I32, v_ref_q8: I32, v_meas_q8: I32, sat_dir: int
+) -> I32:
     """One PID step; returns the current demand in A Q10 (saturated to the output limits).
 
     Derivative on measurement: the D term acts on ``v_ref - v_meas`` where ``v_ref`` is the
@@ -43,16 +44,21 @@ def pid_step(
     the reference moves (``v_ref != 0``): the lag of a planned move is not a steady disturbance,
     and integrating it was the main cause of overshoot (4.5 % -> 0.1 % on the 10 -> 80 % step,
     with the plate creeping on the wound-up integrator once friction was compensated).
+
+    Widths: every product is a 32 x 32 -> 64-bit ``mul_q`` saturated back to I32 (``ki_t_q32 *
+    e_q8`` and ``kd_q20 * (v_ref - v_meas)`` on a sensor glitch need the 64 bits); the velocity
+    difference saturates first; the sum of the three terms is formed in the accumulator and
+    clamped to the output limits.
     """
     if p.i_enable and v_ref_q8 == 0:
-        inc = rshift_round(p.ki_t_q32 * e_q8, 14)
+        inc = mul_q(p.ki_t_q32, e_q8, 14)
         if not ((sat_dir > 0 and inc > 0) or (sat_dir < 0 and inc < 0)):
             lo = p.out_min_q10 << 16
             hi = p.out_max_q10 << 16
             s.int_q26 = sat(s.int_q26 + inc, lo, hi)
     elif not p.i_enable:
         s.int_q26 = 0
-    up = rshift_round(p.kp_q16 * e_q8, 14)
+    up = mul_q(p.kp_q16, e_q8, 14)
     ui = rshift_round(s.int_q26, 16)
-    ud = rshift_round(p.kd_q20 * (v_ref_q8 - v_meas_q8), 18)
+    ud = mul_q(p.kd_q20, sub_sat(v_ref_q8, v_meas_q8), 18)
     return sat(up + ui + ud, p.out_min_q10, p.out_max_q10)
