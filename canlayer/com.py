@@ -39,7 +39,7 @@ from canlayer.e2e import (
     e2e_reset,
     protect,
 )
-from canlayer.intwidth import I32, U32, U32_MAX
+from canlayer.intwidth import I32, I64, U32, U32_MAX
 
 RX_FIFO_DEPTH = 64  # frames; a deeper backlog than this means the tick is starved anyway
 
@@ -226,7 +226,7 @@ class AttrBinding:
         out = [0] * self.n_values
         src = self.source
         for i, var, lo, hi in self.entries:
-            v = getattr(src, var)
+            v: I64 = getattr(src, var)
             if v < lo:
                 v = lo
                 self.saturations = inc_u32(self.saturations)

@@ -58,6 +58,15 @@ class EcuDefinition:
     status_state: tuple[str, str] = ("", "EcuState")  # (message, signal) the ECU reports in
 
 
+def error_text(ex: Executive) -> str | None:
+    """The executive's last task exception as ``"Type: message"`` (None if there was none)."""
+    exc = ex.last_exception
+    if exc is None:
+        return None
+    text = f"{type(exc).__name__}: {exc}"
+    return f"fail_safe raised {text}" if ex.last_in_fail_safe else text
+
+
 def _check_q(m: MessageSpec, signal: str, fw: FwSignal) -> None:
     scale = m.message.get_signal_by_name(signal).scale
     if scale != 2.0 ** -fw.q:
@@ -180,7 +189,7 @@ class EcuNode:
                                   if isinstance(m.binding, AttrBinding)),
             "task_errors": self.executive.task_errors,
             "watchdog_trips": self.executive.wdg_trips,
-            "last_task_error": self.executive.last_error,
+            "last_task_error": error_text(self.executive),
             "stopped_by_fault": self.stopped,
             "width_checked": checked.is_active(),
             "width_violations": [f"{v.site}: {v.what}" for v in checked.violations()[:20]],

@@ -58,7 +58,9 @@ class Executive:
         self._kicked = False
         self.task_errors = 0
         self.wdg_trips = 0
-        self.last_error: str | None = None
+        # for the report (firmware.node.error_text formats it offline)
+        self.last_exception: BaseException | None = None
+        self.last_in_fail_safe = False  # the last exception came from fail_safe itself
 
     def kick(self) -> None:
         """Watchdog refresh; called by the application at the end of its base task."""
@@ -93,11 +95,13 @@ class Executive:
         except Exception as exc:  # noqa: BLE001 - the tick must never raise
             if self.task_errors < U32_MAX >> 1:
                 self.task_errors += 1
-            self.last_error = f"{type(exc).__name__}: {exc}"
+            self.last_exception = exc
+            self.last_in_fail_safe = False
             self._safe(t, FAIL_TASK_EXCEPTION)
 
     def _safe(self, t: int, reason: int) -> None:
         try:
             self.app.fail_safe(t, reason)
         except Exception as exc:  # noqa: BLE001
-            self.last_error = f"fail_safe raised {type(exc).__name__}: {exc}"
+            self.last_exception = exc
+            self.last_in_fail_safe = True

@@ -4,6 +4,7 @@ bench (``tests/ecubench.py``): state machine, timeouts, plausibility, E2E reject
 
 from __future__ import annotations
 
+import can
 import pytest
 from ecubench import EcuBench
 
@@ -18,6 +19,7 @@ from firmware.etb.app import (
     DTC_TPS_PLAUSIBILITY,
     DTC_WATCHDOG,
 )
+from firmware.node import error_text
 
 
 # =========================================================================== application
@@ -222,7 +224,7 @@ def test_raising_block_in_run_leads_to_limp_with_internal_error(
     assert not app.dtc.is_set(DTC_WATCHDOG)
     assert act["Duty"] == 0 and act["HBridgeEnable"] == 0
     assert b.node.executive.task_errors == 1
-    assert b.node.executive.last_error == "ZeroDivisionError: pid exploded"
+    assert error_text(b.node.executive) == "ZeroDivisionError: pid exploded"
     # LIMP latches; no further block call, so no further error; outputs stay off
     monkeypatch.undo()
     for _ in range(30):
@@ -230,3 +232,37 @@ def test_raising_block_in_run_leads_to_limp_with_internal_error(
         assert act["Duty"] == 0 and act["HBridgeEnable"] == 0
     assert app.ecu_state == STATE_LIMP
     assert b.node.executive.task_errors == 1 and b.node.executive.wdg_trips == 0
+
+
+def test_a_value_out_of_range_anywhere_reaches_the_safe_state_never_an_exception() -> None:
+    """The receive interrupt drops frames it cannot use; a RAM value COM cannot pack at all (not
+    an int) makes the transmit task raise, which the executive turns into LIMP with
+    INTERNAL_ERROR; a value beyond its signal's range is clamped on the bus. Nothing escapes."""
+    b = EcuBench()
+    b.to_run(30.0, ticks=40)
+    app = b.app
+    for weird in (can.Message(arbitration_id=0x100, data=bytes(64), is_fd=True),
+                  can.Message(arbitration_id=0x100, is_remote_frame=True, dlc=7),
+                  can.Message(arbitration_id=0x100, is_extended_id=True, data=bytes(7)),
+                  can.Message(arbitration_id=0x7FF, data=b"")):
+        assert b.node.on_frame(weird) is False
+    assert b.node.rx.filtered() == 4
+    b.step(30.0)
+    assert app.ecu_state == STATE_RUN
+    # A corrupted RAM value that COM cannot pack (not an int): no state matches it, so the tick
+    # switches the outputs off, and transmit raises inside the tick.
+    app.ecu_state = None
+    while b.node.tick_count % 10:  # to a tick that sends ETB_STATUS (EcuState)
+        b.step(30.0)
+        app.ecu_state = None
+    t = b.node.tick_count
+    b.node.tick()
+    assert app.ecu_state == STATE_LIMP and app.dtc.is_set(DTC_INTERNAL)
+    assert app.dtc.records[DTC_INTERNAL].first_tick == t
+    act = b.act(b.step(30.0))
+    assert act["HBridgeEnable"] == 0 and act["Duty"] == 0
+    app.i_ff_a_q10 = 1 << 20  # an I32 beyond CurrentFeedFwd's 16 bits (LIMP leaves it alone)
+    while (ctrl := b.bus.find(b.step(30.0), "ETB_CONTROL")) is None:
+        pass
+    assert ctrl["CurrentFeedFwd"] == 32767
+    assert b.node.tx["ETB_CONTROL"].binding.saturations >= 1

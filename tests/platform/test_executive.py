@@ -13,6 +13,7 @@ from firmware.common.executive import (
     TASK_100MS_DIV,
     Executive,
 )
+from firmware.node import error_text
 
 
 class RecordingApp:
@@ -77,7 +78,7 @@ def test_raising_task_never_escapes_and_calls_fail_safe() -> None:
     ex.tick()  # tick 7: task_1ms raises, must not escape
     assert ex.task_errors == 1
     assert app.safe == [(7, FAIL_TASK_EXCEPTION)]
-    assert ex.last_error == "RuntimeError: boom at 7"
+    assert error_text(ex) == "RuntimeError: boom at 7"
     # the 10 ms / 100 ms tasks of a tick still run after the 1 ms task failed
     for _ in range(4):
         ex.tick()  # ticks 8..11
@@ -97,7 +98,7 @@ def test_fail_safe_that_raises_is_contained() -> None:
     ex.tick()
     ex.tick()
     assert ex.task_errors == 2
-    assert ex.last_error == "fail_safe raised ValueError: safe state broken"
+    assert error_text(ex) == "fail_safe raised ValueError: safe state broken"
 
 
 @pytest.mark.parametrize("timeout", [3, 5, 12])
@@ -170,5 +171,5 @@ def test_raising_com_tx_is_contained() -> None:
     ex = Executive(app, com_tx=com_tx)
     app.executive = ex
     ex.tick()
-    assert ex.task_errors == 1 and ex.last_error == "ValueError: pack failed"
+    assert ex.task_errors == 1 and error_text(ex) == "ValueError: pack failed"
     assert (0, FAIL_TASK_EXCEPTION) in app.safe

@@ -28,6 +28,7 @@ from ecubench import EcuBench
 
 import canlayer
 import firmware
+from canlayer import checked
 from firmware.common.states import STATE_INIT, STATE_LIMP, STATE_RUN
 from firmware.etb.app import DTC_SENSOR_TIMEOUT
 from firmware.node import EcuNode
@@ -51,7 +52,7 @@ BANNED_MODULES = frozenset(
     {"math", "cmath", "numpy", "np", "time", "random", "datetime", "decimal", "fractions",
      "statistics"}
 )
-BANNED_CALLS = frozenset({"float", "round", "complex"})
+BANNED_NAMES = frozenset({"float", "round", "complex"})
 # dataclass-generated ``__init__`` (DtcRecord built when a DTC latches) has no source file
 DATACLASS_INIT = ("<string>", "__create_fn__.<locals>.__init__")
 
@@ -75,9 +76,13 @@ def scan_source(source: str, name: str = "<snippet>") -> list[str]:
             if not (isinstance(exp, ast.Constant) and isinstance(exp.value, int)
                     and exp.value >= 0):
                 bad("'**' with a possibly negative exponent")
+        elif isinstance(node, ast.Name) and node.id in BANNED_NAMES:
+            bad(f"use of {node.id}")  # float(x), float.fromhex(s), round(x), complex(...)
         elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
-            if node.func.id in BANNED_CALLS:
-                bad(f"call of {node.func.id}()")
+            if node.func.id == "getattr" and any(
+                    isinstance(a, ast.Constant) and isinstance(a.value, str)
+                    and a.value.startswith("__") for a in node.args[1:2]):
+                bad("getattr of a dunder name")
         elif isinstance(node, ast.Import):
             for alias in node.names:
                 if alias.name.split(".")[0] in BANNED_MODULES:
@@ -85,10 +90,18 @@ def scan_source(source: str, name: str = "<snippet>") -> list[str]:
         elif isinstance(node, ast.ImportFrom):
             if node.module and node.module.split(".")[0] in BANNED_MODULES:
                 bad(f"from {node.module} import ...")
-        elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
-            if node.value.id in BANNED_MODULES:
+        elif isinstance(node, ast.Attribute):
+            if node.attr.startswith("__") and node.attr.endswith("__"):
+                bad(f"dunder attribute .{node.attr} (x.__truediv__(y) is a '/' in disguise)")
+            elif isinstance(node.value, ast.Name) and node.value.id in BANNED_MODULES:
                 bad(f"attribute access {node.value.id}.{node.attr}")
     return out
+
+
+# The width checker: reached only in the checked mode the suite runs in, where the tick calls its
+# helpers. It is the verification harness, not firmware: it names float and dunders to classify
+# values (never to compute), so the source scan does not apply; the C-call check still does.
+CHECKER = CAN_DIR / "checked.py"
 
 
 def scan_file(path: Path) -> list[str]:
@@ -119,6 +132,11 @@ def in_tick_dirs(p: Path) -> bool:
         "t = time.monotonic()",
         "y = math.floor(x)",
         "def f(x):\n    return x * 0.5",
+        # the holes a review found: each passed the scan before
+        "y = int(x.__truediv__(y))",
+        "y = float.fromhex('0x1p3')",
+        "f = float",
+        "y = getattr(x, '__truediv__')(y)",
     ],
 )
 def test_scanner_flags_float_constructs(snippet: str) -> None:
@@ -280,7 +298,7 @@ def test_tick_calls_no_float_c_functions(
     calls.discard(("sys", "setprofile"))
     for module, name in sorted(calls, key=str):
         assert module in (None, "builtins"), f"C call into {module}.{name}"
-        assert name not in BANNED_CALLS | {"pow", "divmod", "__truediv__"}, name
+        assert name not in BANNED_NAMES | {"pow", "divmod", "__truediv__", "fromhex"}, name
 
 
 def test_reached_and_listed_modules_are_integer_only(
@@ -290,7 +308,7 @@ def test_reached_and_listed_modules_are_integer_only(
     listed = set(STATIC_MODULES) | set((FW_DIR / "common/blocks").glob("*.py"))
     for p in listed:
         assert p.is_file(), p
-    violations = [v for p in sorted(reached | listed) for v in scan_file(p)]
+    violations = [v for p in sorted((reached | listed) - {CHECKER}) for v in scan_file(p)]
     assert violations == []
 
 
@@ -308,3 +326,131 @@ def test_trace_sees_foreign_code_in_the_tick() -> None:
     foreign = {f for f in trace.files() if not in_tick_dirs(Path(f).resolve())}
     assert str(Path(__file__).resolve()) in {str(Path(f).resolve()) for f in foreign}
     assert any("pathlib" in f for f in foreign)
+
+
+# --------------------------------------------------------------------------- closing the holes
+def test_every_reached_module_is_width_checked(
+    run: tuple[Trace, Trace, Trace, EcuNode, list[int]],
+) -> None:
+    """Every module the tick reaches carries the '# fxp: tick' marker, so the width-checked mode
+    (which the suite runs in) rewrote it; and that run found no value outside its width."""
+    reached = {Path(f).resolve() for t in run[:3] for f in t.files()}
+    unmarked = [str(p) for p in sorted(reached - {CHECKER})
+                if checked.marker_line(p.read_text()) is None]
+    assert unmarked == []
+    assert checked.is_active()
+    assert checked.violations() == []
+
+
+def floats_reachable(root: object, limit: int = 20000) -> list[str]:
+    """Paths of every float (or other non-int number) reachable from ``root`` through
+    attributes, slots, dataclass fields, dicts, lists and tuples: what tick code can read."""
+    seen: set[int] = set()
+    out: list[str] = []
+    todo: list[tuple[str, object]] = [("node", root)]
+    while todo and len(seen) < limit:
+        path, obj = todo.pop()
+        if isinstance(obj, bool | int | str | bytes | bytearray | type(None)):
+            continue
+        if isinstance(obj, float | complex):
+            out.append(path)
+            continue
+        if id(obj) in seen or callable(obj) and not hasattr(obj, "__dict__"):
+            continue
+        seen.add(id(obj))
+        if isinstance(obj, dict):
+            todo += [(f"{path}[{k!r}]", v) for k, v in obj.items()]
+        elif isinstance(obj, list | tuple | set | frozenset) or type(obj).__name__ == "deque":
+            todo += [(f"{path}[{i}]", v) for i, v in enumerate(obj)]
+        elif isinstance(obj, can.Message):
+            continue  # the adapter's frames, not firmware RAM
+        else:
+            names = list(getattr(obj, "__dict__", {}))
+            for cls in type(obj).__mro__:
+                names += list(getattr(cls, "__slots__", ()))
+            for n in names:
+                if hasattr(obj, n) and not n.startswith("__"):
+                    todo.append((f"{path}.{n}", getattr(obj, n)))
+    return out
+
+
+def test_no_float_is_reachable_from_the_ecu(
+    run: tuple[Trace, Trace, Trace, EcuNode, list[int]],
+) -> None:
+    """The calibration the tick holds is integer records only (the float values and the PID
+    design stay offline), so no float is reachable from the application, COM or executive."""
+    node = run[3]
+    assert floats_reachable(node.app) == []
+    assert floats_reachable(node.rx) == [] and floats_reachable(node.tx) == []
+    assert not hasattr(node.cal, "values")
+
+
+# Each mutation below passed the old purity check; each must now be caught.
+def test_mutation_float_calibration_field_is_refused_when_built(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from firmware.etb import calibration
+
+    real = calibration.PidParams
+
+    def float_kp(**kw: object) -> object:
+        kw["kp_q16"] = float(kw["kp_q16"])  # type: ignore[arg-type]
+        return real(**kw)
+
+    monkeypatch.setattr(calibration, "PidParams", float_kp)
+    with pytest.raises(calibration.CalibrationError, match=r"pid.kp_q16 must be an int"):
+        calibration.build_calibration()
+
+
+def test_mutation_float_record_in_the_tick_is_caught(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    bench = EcuBench()
+    bench.to_run()
+    node = bench.node
+    cal = node.cal
+    bad = dataclasses.replace(cal, pid=dataclasses.replace(cal.pid, kp_q16=1486.0))
+    assert floats_reachable(bad) == ["node.pid.kp_q16"]
+    monkeypatch.setattr(node.app, "cal", bad)
+    checked.reset()
+    bench.step()
+    assert any("float" in v.what for v in checked.violations()), checked.violations()
+    assert node.app.ecu_state == STATE_LIMP  # the WidthError ended in the safe state
+    checked.reset()
+
+
+def test_mutation_reading_a_float_dict_from_the_tick_is_caught(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    bench = EcuBench()
+    bench.to_run()
+    app = bench.node.app
+    values = {"ff_spring_k_a_pct": 0.003568}
+    app.cal_values = values  # what EtbCal.values used to be
+    assert floats_reachable(app) == ["node.cal_values['ff_spring_k_a_pct']"]
+    # and a tick that uses it is a checked-mode violation
+    real = app._control
+
+    def control_reading_floats() -> None:
+        real()
+        app.i_ff_a_q10 = app.i_ff_a_q10 + values["ff_spring_k_a_pct"] * 1024
+
+    monkeypatch.setattr(app, "_control", control_reading_floats)
+    checked.reset()
+    bench.step()
+    assert any("float" in v.what for v in checked.violations())
+    checked.reset()
+
+
+@pytest.mark.parametrize("line", [
+    "        y = int(x.__truediv__(3))",
+    "        y = int(float.fromhex('0x1p3'))",
+])
+def test_mutations_dunder_and_float_method_calls_are_refused(line: str) -> None:
+    """Inserted into a real tick function, the source scan flags them."""
+    src = (FW_DIR / "common/blocks/pid.py").read_text()
+    anchor = "    up = mul_q(p.kp_q16, e_q8, 14)\n"
+    assert anchor in src
+    mutated = src.replace(anchor, "    if e_q8:\n        x = e_q8\n" + line + "\n" + anchor)
+    assert scan_source(src) == []
+    assert scan_source(mutated)
