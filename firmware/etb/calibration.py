@@ -31,7 +31,7 @@ from canlayer.intwidth import I16, I32, RecordError, check_record
 from canlayer.timebase import TICK_HZ, TICK_S
 from firmware.common.blocks.feedforward import InertiaFfParams
 from firmware.common.blocks.filters import ALPHA_EXACT_MIN_Q15
-from firmware.common.blocks.friction import FrictionParams
+from firmware.common.blocks.friction import FRICTION_MODES, FrictionParams
 from firmware.common.blocks.pid import PidParams
 from firmware.common.blocks.shaper import ShaperParams
 from firmware.common.blocks.velocity import VelocityParams
@@ -125,7 +125,7 @@ _DECLARATIONS: tuple[Param, ...] = (
          "Feeds J a_ref + B v_ref = (a_ref + a1 v_ref)/b of the reference forward; off by "
          "default, so the loop is the seed's PID plus friction compensator."),
     # ---------------------------------------------------------------- friction compensator
-    enum("friction_mode", ("off", "coulomb", "stribeck"), "stribeck", FRICTION,
+    enum("friction_mode", FRICTION_MODES, "stribeck", FRICTION,
          "Friction compensator: off; coulomb Fc sign(v); stribeck sign(v) (Fc + (Fs - Fc) "
          "exp(-(v/vs)^2)) from a 33-point table. `hil run --compensation` sets it too "
          "(an explicit --set friction_mode wins)."),

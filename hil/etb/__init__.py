@@ -5,6 +5,7 @@ metrics (``metrics.py``), plot (``plot.py``)."""
 from __future__ import annotations
 
 from firmware.etb import ECU
+from firmware.etb.calibration import PARAMS
 from hil.etb.metrics import etb_metrics
 from hil.etb.plot import plot_run
 from hil.etb.profiles import CSV_HEADER, PROFILES, load_profile_csv, make_profile
@@ -25,6 +26,6 @@ TARGET = Target(
     plot=plot_run,
     key_metrics=("rms_error_pct", "max_abs_error_pct", "rise_time_ms", "rise_time_bound_ms",
                  "overshoot_pct", "settling_time_ms", "steady_state_error_pct", "max_stick_ms"),
-    options=(TargetOption("compensation", "friction_mode", ("off", "coulomb", "stribeck"),
+    options=(TargetOption("compensation", "friction_mode", PARAMS["friction_mode"].choices,
                           "stribeck", "friction compensator (= --set friction_mode=...)"),),
 )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -84,6 +85,8 @@ def test_csv_profile_runs_and_log_decodes_with_cantools(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "rms_error_pct" in r.stdout and str(out) in r.stdout
     assert (out / "plot.png").stat().st_size > 20_000
+    m = json.loads((out / "metrics.json").read_text())  # the children ran width-checked
+    assert m["width_checked"] is True and m["width_violations"] == []
     head = "\n".join((out / "frames.log").read_text().splitlines()[:40]) + "\n"
     d = subprocess.run([sys.executable, "-m", "cantools", "decode", str(REPO / "dbc/etb.dbc")],
                        input=head, capture_output=True, text=True, timeout=60)

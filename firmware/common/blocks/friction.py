@@ -12,6 +12,7 @@ from firmware.common.fixedpoint import lerp_table, rshift_round
 FRICTION_OFF = 0
 FRICTION_COULOMB = 1
 FRICTION_STRIBECK = 2
+FRICTION_MODES = ("off", "coulomb", "stribeck")  # labels, by value (calibration enum, CLI)
 
 
 @dataclass(frozen=True, slots=True)
