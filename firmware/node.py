@@ -126,6 +126,7 @@ class EcuNode:
     spec: BusSpec
     cal: Any
     stop_at_tick: int | None = None  # fault ecu-stop@T: the ECU goes silent from this tick
+    hang_at_tick: int | None = None  # fault ecu-hang@T: the firmware task never returns
     app: Any = field(init=False)
     executive: Executive = field(init=False)
 
@@ -139,6 +140,7 @@ class EcuNode:
         syncs = [m for m in self.spec.sent_by([BENCH_NODE]) if m.tick_end]
         self._sync_id = syncs[0].frame_id if syncs else -1
         self.stopped = False
+        self.reset_requested = False  # set by the task watchdog: the MCU is being reset
 
     @property
     def tick_count(self) -> int:
@@ -152,9 +154,19 @@ class EcuNode:
         self.rx.push(fid, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame)
         return False
 
+    def skip(self, n: int) -> None:
+        """``n`` periods were lost to the host (realtime mode): the tick counter follows the
+        clock, so every tick stays plant time."""
+        self.executive.skip(n)
+
     def tick(self) -> list[can.Message]:
         """Run one firmware tick and return the frames to transmit (tick-end frame last)."""
         if self.stop_at_tick is not None and self.executive.tick_count >= self.stop_at_tick:
+            self.stopped = True
+            return []
+        if self.hang_at_tick is not None and self.executive.tick_count >= self.hang_at_tick:
+            while not self.reset_requested:  # a firmware task stuck in a loop
+                pass
             self.stopped = True
             return []
         self.executive.tick()
@@ -198,5 +210,6 @@ class EcuNode:
 
 def make_ecu(definition: EcuDefinition, spec: BusSpec,
              overrides: Mapping[str, object] | None = None,
-             stop_at_tick: int | None = None) -> EcuNode:
-    return EcuNode(definition, spec, definition.build_calibration(overrides), stop_at_tick)
+             stop_at_tick: int | None = None, hang_at_tick: int | None = None) -> EcuNode:
+    return EcuNode(definition, spec, definition.build_calibration(overrides), stop_at_tick,
+                   hang_at_tick)

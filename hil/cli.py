@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 
 from canlayer.transport import TRANSPORTS
@@ -39,7 +40,11 @@ def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
         tp.add_argument("--mode", default="lockstep", help="lockstep (default) or realtime")
         tp.add_argument("--transport", default="auto",
                         help=f"{', '.join(TRANSPORTS)} (default auto)")
-        tp.add_argument("--channel", default=None, help="bus channel (default hil0 / vcan0)")
+        tp.add_argument("--channel", default=None,
+                        help="bus channel (default: one of the run's own, hil-PID; vcan0 for "
+                             "socketcan)")
+        tp.add_argument("--share-bus", action="store_true",
+                        help="run even if the channel has other members or traffic")
         tp.add_argument("--seed", type=int, default=0, help="plant noise seed")
         for opt in t.options:
             tp.add_argument(f"--{opt.name}", default=None,
@@ -54,7 +59,20 @@ def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
         tp.add_argument("--json", action="store_true", help="print all metrics as JSON")
 
 
+def _interrupt(signum, frame):  # type: ignore[no-untyped-def]
+    raise KeyboardInterrupt  # SIGTERM before a run has its own handlers: the same as Ctrl-C
+
+
 def main(argv: list[str] | None = None) -> int:
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     try:
         from hil.targets import TargetError, registry
 
@@ -95,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
 
         if isinstance(exc, RunError | DbcError):
             print(f"error: {exc}", file=sys.stderr)
-            return 2
+            return getattr(exc, "exit_status", 2)
         raise
 
 
@@ -139,7 +157,7 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
 
 
 def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
-    from hil.config import RunConfig, RunError, parse_sets
+    from hil.config import RunConfig, parse_sets
     from hil.runner import run
 
     options = {o.name: getattr(args, o.name) for o in target.options
@@ -148,9 +166,9 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
         target=target.name, profile=args.profile, profile_csv=args.profile_csv,
         duration_s=args.duration, mode=args.mode, transport=args.transport,
         channel=args.channel, seed=args.seed, options=options, sets=parse_sets(args.sets),
-        faults=args.faults, out=args.out, plot=not args.no_plot,
+        faults=args.faults, out=args.out, plot=not args.no_plot, share_bus=args.share_bus,
     )
-    m = run(cfg)
+    m = run(cfg, announce=True)  # a failed or interrupted run raises after writing results
     if args.json:
         print(json.dumps(m, indent=2))
     else:
@@ -160,8 +178,6 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
         for d in m.get("dtcs", []):
             print(f"DTC {d['dtc']} at {d['first_ms']} ms: {d['reason']}")
         print(f"results in {cfg.out}/ (metrics.json, frames.log, plot.png, trace.npz, bus.dbc)")
-    if m.get("interrupted"):
-        raise RunError(f"interrupted; partial results in {cfg.out}/")
     return 0
 
 

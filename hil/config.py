@@ -7,6 +7,7 @@ target options) is checked by :func:`validate` and reported as one :class:`RunEr
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from canlayer.dbc import BusSpec, DbcError
+from canlayer.timebase import TICK_S
 from canlayer.transport import resolve_transport
 from hil.targets import Target, TargetError, get_target
 from plant_emulator.faults import Fault, parse_fault
@@ -23,7 +25,10 @@ MAX_DURATION_S = 24 * 3600
 
 
 class RunError(Exception):
-    """A user-facing failure: printed as one ``error:`` line, exit status 2."""
+    """A user-facing failure: printed as one ``error:`` line; exit status ``exit_status`` (2:
+    bad input; the runner's subclasses use 1 for a failed run, 130 for an interrupted one)."""
+
+    exit_status = 2
 
 
 @dataclass
@@ -42,6 +47,8 @@ class RunConfig:
     out: str = "out/run"
     interface: str = ""  # resolved python-can interface
     plot: bool = True
+    share_bus: bool = False  # join a channel that has other members or traffic (asked for)
+    bus_note: str | None = None  # e.g. "transmitting on the physical bus ..."
 
     def save(self, rundir: Path) -> None:
         (rundir / "run_config.json").write_text(json.dumps(asdict(self), indent=2) + "\n")
@@ -69,6 +76,16 @@ class RunConfig:
     def parsed_faults(self, target: Target | None = None) -> list[Fault]:
         kinds = (target or self.get_target()).fault_kinds
         return [parse_fault(f, kinds) for f in self.faults]
+
+
+def unique_channel() -> str:
+    """A channel of this run's own: two runs never share a bus unless asked to."""
+    return f"hil-{os.getpid()}"
+
+
+def n_ticks(cfg: RunConfig) -> int:
+    """The run's length in base ticks (the profile has one setpoint per tick)."""
+    return round(cfg.duration_s / TICK_S)
 
 
 def parse_sets(items: list[str]) -> dict[str, str]:
@@ -113,9 +130,11 @@ def validate(cfg: RunConfig) -> tuple[Target, np.ndarray, BusSpec]:
         target.ecu.build_calibration(cfg.calibration_overrides(target))  # derived values too
         cfg.parsed_faults(target)
         spec = target.bus_spec()
-        interface, channel = resolve_transport(cfg.transport, cfg.channel)
+        choice = resolve_transport(cfg.transport, cfg.channel)
     # ProfileError, CalibrationError, FaultError and TransportError are ValueErrors
     except (ValueError, DbcError) as exc:
         raise RunError(str(exc)) from None
-    cfg.interface, cfg.channel = interface, channel
+    cfg.interface = choice.interface
+    cfg.channel = choice.channel or unique_channel()
+    cfg.bus_note = choice.note
     return target, setpoints, spec

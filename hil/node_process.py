@@ -1,8 +1,10 @@
 """Entry point of the ECU and plant child processes: ``python -m hil.node_process ecu|plant DIR``.
 
-Each child reads ``DIR/run_config.json``, opens its own python-can bus, runs its node and writes
-its results into DIR. SIGTERM and SIGINT stop the loop; results and the frame log are still
-written (the log is flushed on every exit path).
+Each child reads ``DIR/run_config.json``, opens its own python-can bus, builds its node, prints
+``READY``, waits for ``GO <t0_ns>`` on stdin, runs and writes its results into DIR (see
+``hil.processes`` for the protocol). SIGTERM stops the loop; the results and the frame log are
+still written. Exit status: 0 done, 1 the node's loop ended with an error, 2 bad invocation, 3
+the ECU's task watchdog fired.
 """
 
 from __future__ import annotations
@@ -11,25 +13,27 @@ import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
-
-import numpy as np
 
 ROLES = ("ecu", "plant")
 
 
-def _install_stop(stop: threading.Event) -> None:
+def main(argv: list[str]) -> int:
+    if len(argv) != 2 or argv[0] not in ROLES:
+        print(f"error: usage: python -m hil.node_process {'|'.join(ROLES)} RUNDIR",
+              file=sys.stderr)
+        return 2
+    role, rundir = argv[0], Path(argv[1])
+    stop = threading.Event()
+
     def handler(signum, frame):  # type: ignore[no-untyped-def]
         stop.set()
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
-
-
-def main(argv: list[str]) -> int:
-    role, rundir = argv[0], Path(argv[1])
     try:
-        return _run(role, rundir)
+        return _run(role, rundir, stop)
     except Exception as exc:  # noqa: BLE001 - one line for the user; HIL_DEBUG=1 re-raises
         if os.environ.get("HIL_DEBUG"):
             raise
@@ -37,28 +41,44 @@ def main(argv: list[str]) -> int:
         return 1
 
 
-def _run(role: str, rundir: Path) -> int:
+def _run(role: str, rundir: Path, stop: threading.Event) -> int:
+    import numpy as np
+
     from canlayer.transport import open_bus
     from hil.config import RunConfig
-    from hil.nodes import run_ecu_node, run_plant_node
-    from hil.processes import READY_LINE
+    from hil.nodes import progress_printer, run_ecu_node, run_plant_node
+    from hil.processes import EXIT_WATCHDOG, GO_WORD, READY_LINE, TICK_WORD
 
-    if role not in ROLES:
-        print(f"error: unknown role {role!r} (one of {', '.join(ROLES)})", file=sys.stderr)
-        return 2
     cfg = RunConfig.load(rundir)
-    stop = threading.Event()
-    _install_stop(stop)
     bus = open_bus(cfg.interface, cfg.channel)
+
+    def ready() -> None:
+        print(READY_LINE, flush=True)
+
+    def start() -> int:
+        """Wait for the runner's GO (EOF: the runner went away or stops us)."""
+        word, _, value = sys.stdin.readline().partition(" ")
+        if word != GO_WORD:
+            stop.set()
+            return time.monotonic_ns()
+        return int(value)
+
     try:
         if role == "ecu":
-            run_ecu_node(cfg, bus, stop, ready=lambda: print(READY_LINE, flush=True))
+            report = run_ecu_node(cfg, bus, stop, start, ready,
+                                  after_watchdog=lambda: os._exit(EXIT_WATCHDOG))
         else:
             setpoints = np.load(rundir / "setpoints.npy")
-            run_plant_node(cfg, bus, stop, setpoints, progress=True)
+            show = progress_printer()
+
+            def progress(k: int, n: int) -> None:
+                print(f"{TICK_WORD} {k}", flush=True)
+                show(k, n)
+
+            report = run_plant_node(cfg, bus, stop, start, setpoints, ready, progress)
     finally:
         bus.shutdown()
-    return 0
+    return 1 if report.get("error") else 0
 
 
 if __name__ == "__main__":

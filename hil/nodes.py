@@ -1,8 +1,9 @@
 """The bodies of a run's two nodes, the same in a child process or a thread.
 
-``run_ecu_node`` builds the target's ECU from the bus's DBC and runs its timing driver;
-``run_plant_node`` builds the plant (bench + node), records every frame it sends or receives in
-``frames.log`` and the per-tick trace in ``trace.npz``. Each writes its report atomically.
+``run_ecu_node`` builds the target's ECU from the bus's DBC and runs its timing driver under a
+task watchdog; ``run_plant_node`` builds the plant (bench + node), records every frame it sends
+or receives in ``frames.log`` and the per-tick trace in ``trace.npz``. Each writes its report
+atomically, also when its loop ended with an error or a stop request.
 """
 
 from __future__ import annotations
@@ -22,59 +23,102 @@ from canlayer.busload import bus_load_from_frames
 from canlayer.framelog import FrameLog
 from canlayer.timebase import TICK_S
 from firmware.node import make_ecu
-from hil.config import RunConfig
-from hil.drivers import run_ecu_lockstep, run_ecu_realtime, run_plant
+from hil.config import RunConfig, n_ticks
+from hil.drivers import (
+    StartClock,
+    TaskWatchdog,
+    run_ecu_lockstep,
+    run_ecu_realtime,
+    run_plant,
+)
 from plant_emulator.faults import ecu_stop_tick
 from plant_emulator.node import PlantNode
 
+WATCHDOG_S = 1.0  # a firmware tick that has not returned after this long has hung
+ECU_REPORT = "ecu_report.json"
+PLANT_REPORT = "plant_report.json"
 
-def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event,
-                 ready: Callable[[], None] | None = None) -> dict:
+
+def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: StartClock,
+                 ready: Callable[[], None] | None = None,
+                 after_watchdog: Callable[[], None] | None = None) -> dict:
     target = cfg.get_target()
+    faults = cfg.parsed_faults(target)
     ecu = make_ecu(target.ecu, target.bus_spec(), cfg.calibration_overrides(target),
-                   ecu_stop_tick(cfg.parsed_faults(target)))
+                   ecu_stop_tick(faults), ecu_stop_tick(faults, "ecu-hang"))
+    path = Path(cfg.out) / ECU_REPORT
+
+    def trip(tick: int) -> None:
+        error = (f"ECU watchdog: the firmware task did not return for {WATCHDOG_S:g} s at "
+                 f"tick {tick} (hung)")
+        write_json(path, {"ecu": ecu.report(), "loop": {"error": error}, "error": error,
+                          "watchdog_tick": tick, "interrupted": False})
+        if after_watchdog is not None:
+            after_watchdog()  # a child process ends here, as a watchdog resets the MCU
+        ecu.reset_requested = True  # in a thread: the stuck task is let go
+
+    wdg = TaskWatchdog(WATCHDOG_S, trip)
     if ready is not None:
         ready()  # only once the firmware is built: a start-up failure is seen as one
-    if cfg.lockstep:
-        st = run_ecu_lockstep(ecu, bus, stop)
-    else:
-        st = run_ecu_realtime(ecu, bus, stop)
-    report = {"ecu": ecu.report(), "loop": st.summary()}
-    write_json(Path(cfg.out) / "ecu_report.json", report)
+    n = n_ticks(cfg)
+    try:
+        if cfg.lockstep:
+            st = run_ecu_lockstep(ecu, bus, stop, start, n, wdg)
+        else:
+            st = run_ecu_realtime(ecu, bus, stop, start, n, wdg)
+    finally:
+        wdg.close()
+    if wdg.tripped_at is not None:  # a thread-mode ECU whose task returned after all
+        return json.loads(path.read_text())
+    report = {"ecu": ecu.report(), "loop": st.summary(), "error": st.error,
+              "interrupted": stop.is_set() and st.ticks < n and not ecu.stopped}
+    write_json(path, report)
     return report
 
 
-def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event,
-                   setpoints: np.ndarray, progress: bool = False) -> dict:
+def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: StartClock,
+                   setpoints: np.ndarray, ready: Callable[[], None] | None = None,
+                   progress: Callable[[int, int], None] | None = None) -> dict:
     target = cfg.get_target()
     spec = target.bus_spec()
     rundir = Path(cfg.out)
+    faults = cfg.parsed_faults(target)
     bench = target.plant.make_bench(spec, setpoints, cfg.seed)
-    node = PlantNode(target.plant, spec, bench, setpoints, cfg.parsed_faults(target),
-                     cfg.lockstep)
+    node = PlantNode(target.plant, spec, bench, setpoints, faults, cfg.lockstep)
     log = FrameLog(rundir / "frames.log", cfg.channel or "hil0", cfg.lockstep)
-    t0 = time.monotonic()
-
-    def show(k: int, n: int) -> None:
-        if progress:
-            print(f"  {k * TICK_S:7.2f} / {n * TICK_S:.2f} s simulated, "
-                  f"{time.monotonic() - t0:6.1f} s wall", file=sys.stderr, flush=True)
-
+    if ready is not None:
+        ready()
     try:
-        st = run_plant(node, bus, log, cfg.lockstep, stop, show)
+        st = run_plant(node, bus, log, cfg.lockstep, stop, start, progress, ecu_stop_tick(faults))
     finally:
         log.close()
         np.savez(rundir / "trace.npz", **node.truncated_trace())
     busload = bus_load_from_frames(log.timestamps, log.dlcs) if log.timestamps else None
     report = {"plant": node.report(), "loop": st.summary(), "frames_logged": log.count,
-              "bus_load_measured": busload, "interrupted": stop.is_set()}
-    write_json(rundir / "plant_report.json", report)
+              "bus_load_measured": busload, "error": st.error,
+              "interrupted": stop.is_set() and st.ticks < node.n_ticks}
+    write_json(rundir / PLANT_REPORT, report)
     return report
+
+
+def progress_printer(prefix: str = "  ") -> Callable[[int, int], None]:
+    """Progress lines for the user (stderr): simulated against wall time."""
+    t0 = time.monotonic()
+    state = {"last": 0.0}
+
+    def show(k: int, n: int) -> None:
+        now = time.monotonic()
+        if now - state["last"] >= 1.0 or k == n:
+            state["last"] = now
+            print(f"{prefix}{k * TICK_S:7.2f} / {n * TICK_S:.2f} s simulated, "
+                  f"{now - t0:6.1f} s wall", file=sys.stderr, flush=True)
+
+    return show
 
 
 def write_json(path: Path, obj: object) -> None:
     """Write ``obj`` as JSON atomically: never a half-written report."""
-    tmp = path.with_suffix(".tmp")
+    tmp = path.with_suffix(f".tmp{os.getpid()}.{threading.get_ident()}")
     tmp.write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
     os.replace(tmp, path)
 

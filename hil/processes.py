@@ -1,15 +1,26 @@
-"""Child processes of a run: start, wait until ready, stop every one on any exit path.
+"""Child processes of a run: start, wait until both are ready, start them together, watch their
+progress, and stop every one on any exit path.
 
 With the ``unix`` or ``socketcan`` transport the ECU and the plant are separate OS processes
-(``python -m hil.node_process ecu|plant RUNDIR``), each with its own python-can bus. Children are
-started with ``PR_SET_PDEATHSIG`` so they die with the runner even if it is killed with SIGKILL;
-:meth:`Children.terminate_all` sends SIGTERM, waits for each child to write its results and
-its frame log, and kills what is left after ``CHILD_STOP_TIMEOUT_S``.
+(``python -m hil.node_process ecu|plant RUNDIR``), each with its own python-can bus. The
+protocol on their pipes: a child prints ``READY`` once its node is built and its bus open, then
+waits for ``GO <t0_ns>`` on stdin (``t0`` on the system-wide monotonic clock: the common start
+of a realtime run); the plant then prints ``TICK <k>`` about four times a second, the heartbeat
+the runner watches.
+
+Children are started with ``PR_SET_PDEATHSIG`` (they die with the runner even if it is killed)
+and with SIGINT ignored (a terminal's Ctrl-C goes to the whole process group; the runner alone
+handles it and stops the children in order, so no child prints a traceback).
+:meth:`Children.terminate_all` closes their stdin, sends SIGCONT (a stopped child could not act
+on anything else) and SIGTERM, waits for each to write its results and frame log, and kills
+what is left after ``CHILD_STOP_TIMEOUT_S``.
 """
 
 from __future__ import annotations
 
 import ctypes
+import os
+import select
 import signal
 import subprocess
 import sys
@@ -17,16 +28,20 @@ import time
 from pathlib import Path
 
 CHILD_READY_TIMEOUT_S = 30.0
-CHILD_STOP_TIMEOUT_S = 10.0
+CHILD_STOP_TIMEOUT_S = 3.0
 READY_LINE = "READY"
+GO_WORD = "GO"
+TICK_WORD = "TICK"
+EXIT_WATCHDOG = 3  # the ECU's task watchdog ended the process
 
 
 class ChildError(Exception):
-    """A child did not start (one line for the user)."""
+    """A child did not start or misbehaved (one line for the user)."""
 
 
-def _pdeathsig() -> None:
-    """Child pre-exec: get SIGTERM when the parent dies (Linux prctl PR_SET_PDEATHSIG)."""
+def _child_setup() -> None:
+    """Child pre-exec: SIGTERM when the parent dies (Linux PR_SET_PDEATHSIG); ignore SIGINT."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
         libc.prctl(1, signal.SIGTERM)
@@ -34,36 +49,92 @@ def _pdeathsig() -> None:
         pass
 
 
+class _Lines:
+    """Non-blocking line reader on a pipe (``select`` and a buffer, no Python-level buffering
+    that would hide data from ``select``)."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.buf = b""
+        self.eof = False
+
+    def read(self, timeout: float) -> list[str]:
+        if self.eof:
+            return []
+        ready, _, _ = select.select([self.fd], [], [], max(0.0, timeout))
+        if not ready:
+            return []
+        chunk = os.read(self.fd, 65536)
+        if not chunk:
+            self.eof = True
+            return []
+        self.buf += chunk
+        *lines, self.buf = self.buf.split(b"\n")
+        return [ln.decode(errors="replace").strip() for ln in lines]
+
+
 class Children:
     def __init__(self) -> None:
-        self.procs: dict[str, subprocess.Popen[str]] = {}
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.lines: dict[str, _Lines] = {}
+        self.last_tick = -1
+        self.last_beat = time.monotonic()
 
-    def start(self, role: str, rundir: Path) -> subprocess.Popen[str]:
+    def start(self, role: str, rundir: Path) -> subprocess.Popen[bytes]:
         p = subprocess.Popen(
             [sys.executable, "-m", "hil.node_process", role, str(rundir)],
-            stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
-            preexec_fn=_pdeathsig,
+            stdout=subprocess.PIPE, stdin=subprocess.PIPE, preexec_fn=_child_setup,
         )
         self.procs[role] = p
+        assert p.stdout is not None
+        self.lines[role] = _Lines(p.stdout.fileno())
         return p
 
     def wait_ready(self, role: str) -> None:
-        """Block until ``role`` prints its ready line (ChildError if it ends or takes too long)."""
+        """Block until ``role`` prints READY (ChildError if it ends or takes too long)."""
         p = self.procs[role]
-        assert p.stdout is not None
         t_end = time.monotonic() + CHILD_READY_TIMEOUT_S
-        line = ""
         while time.monotonic() < t_end:
-            line = p.stdout.readline()
-            if line.strip() == READY_LINE or line == "":
+            for line in self.lines[role].read(0.1):
+                if line == READY_LINE:
+                    return
+            if self.lines[role].eof or p.poll() is not None:
                 break
-        if line.strip() != READY_LINE:
-            raise ChildError(f"{role} process failed to start (exit status {p.poll()})")
+        status = p.poll()
+        raise ChildError(f"{role} process failed to start (exit status {status})")
+
+    def go(self, t0_ns: int) -> None:
+        """Start every child at ``t0_ns`` (system-wide monotonic clock)."""
+        for p in self.procs.values():
+            assert p.stdin is not None
+            try:
+                p.stdin.write(f"{GO_WORD} {t0_ns}\n".encode())
+                p.stdin.flush()
+            except OSError:
+                pass  # it died: the monitoring sees it
+        self.last_beat = time.monotonic()
+
+    def heartbeat(self, role: str, timeout: float) -> None:
+        """Read ``role``'s heartbeat lines for up to ``timeout`` s (updates ``last_tick``)."""
+        for line in self.lines[role].read(timeout):
+            word, _, value = line.partition(" ")
+            if word == TICK_WORD and value.isdigit():
+                self.last_tick = int(value)
+                self.last_beat = time.monotonic()
 
     def terminate_all(self) -> None:
         for p in self.procs.values():
+            if p.stdin is not None:
+                try:
+                    p.stdin.close()
+                except OSError:
+                    pass
             if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
+                for sig in (signal.SIGCONT, signal.SIGTERM):
+                    try:
+                        p.send_signal(sig)
+                    except ProcessLookupError:
+                        pass
         deadline = time.monotonic() + CHILD_STOP_TIMEOUT_S
         for p in self.procs.values():
             try:
@@ -71,3 +142,5 @@ class Children:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+            if p.stdout is not None:
+                p.stdout.close()

@@ -24,7 +24,7 @@ def load_trace(rundir: Path) -> dict[str, np.ndarray]:
         return {k: z[k] for k in z.files}
 
 
-def _read_json(path: Path) -> dict:
+def read_report(path: Path) -> dict:
     if not path.exists():
         raise RunError(f"{path.name} missing: the {path.stem.split('_')[0]} process did not finish")
     return json.loads(path.read_text())
@@ -38,8 +38,8 @@ def ecu_states(target: Target, spec: BusSpec) -> dict[str, int]:
 
 def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path) -> dict:
     tr = load_trace(rundir)
-    ecu = _read_json(rundir / "ecu_report.json")
-    plant = _read_json(rundir / "plant_report.json")
+    ecu = read_report(rundir / "ecu_report.json")
+    plant = read_report(rundir / "plant_report.json")
     values = target.ecu.params.resolve(cfg.calibration_overrides(target))
     own = target.metrics(tr, values, ecu_states(target, spec))
     e, eloop, ploop = ecu["ecu"], ecu["loop"], plant["loop"]
@@ -53,7 +53,12 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "deadline_misses_plant": ploop.get("deadline_misses", 0),
         "period_jitter_p50_us": eloop.get("period_jitter_p50_us"),
         "period_jitter_p99_us": eloop.get("period_jitter_p99_us"),
+        "period_jitter_p999_us": eloop.get("period_jitter_p999_us"),
         "period_jitter_max_us": eloop.get("period_jitter_max_us"),
+        "wakeup_latency_p99_us": eloop.get("wakeup_p99_us"),
+        "wakeup_latency_max_us": eloop.get("wakeup_max_us"),
+        "missed_periods_ecu": eloop.get("missed_periods", 0),
+        "max_miss_run_ecu": eloop.get("max_miss_run", 0),
         "plant_period_jitter_p99_us": ploop.get("period_jitter_p99_us"),
         "realtime_factor": sim_s / ploop["wall_s"] if ploop.get("wall_s") else None,
         "task_1ms_median_us": eloop.get("task_1ms_median_us"),
@@ -67,6 +72,14 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "frames_rejected_by_plant": plant["plant"]["command_rejected_crc"]
         + plant["plant"]["command_rejected_counter"],
         "rx_timeouts": e["rx_timeouts"],
+        # frames a CAN controller's acceptance filter drops: foreign ids, 29-bit, RTR, length
+        "rx_filtered_ecu": e["rx_filtered_id"] + e["rx_filtered_format"]
+        + e["rx_filtered_length"],
+        "rx_filtered_ecu_by_kind": {"id": e["rx_filtered_id"], "format": e["rx_filtered_format"],
+                                    "length": e["rx_filtered_length"]},
+        "rx_filtered_plant": plant["plant"]["rx_filtered"],
+        "frames_rejected_by_plant_all": plant["plant"]["rx_rejected_crc"]
+        + plant["plant"]["rx_rejected_counter"],
         "rx_fifo_overruns": e["rx_fifo_overruns"],
         "tx_saturations": e["tx_saturations"],
         "width_checked": e["width_checked"],
@@ -74,7 +87,8 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "final_state": e["final_state"],
         "dtcs": e["dtcs"],
         "limp_entered_ms": e["limp_entered_ms"],
-        "ecu_stopped_at_ms": ploop.get("ecu_silent_at_tick"),
+        "lockstep_lost_at_ms": ploop.get("lockstep_lost_at_tick"),
+        "watchdog_tick": ecu.get("watchdog_tick"),
         "frames_logged": plant["frames_logged"],
         "simulated_s": sim_s,
         "target": target.name,

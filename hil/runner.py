@@ -1,15 +1,23 @@
-"""``hil run``: validate a scenario, start the plant and the ECU, collect the results.
+"""``hil run``: validate a scenario, start the plant and the ECU together, watch them, collect
+the results, and report every failure as one.
 
 The ``virtual`` transport runs both nodes in this process (two threads on python-can's in-process
-bus); ``unix`` and ``socketcan`` start them as child processes (``hil.processes``). On Ctrl-C or
-SIGTERM the runner stops the nodes, waits for their results and the frame log, and only then
-exits. Everything a user can get wrong is checked by ``hil.config.validate`` before any process
-starts.
+bus); ``unix`` and ``socketcan`` start them as child processes (``hil.processes``). Both nodes
+are built and ready before the run starts, and start at one common time. The runner stops the
+run with an error when the plant makes no progress for ``STALL_S`` (a stopped or stuck plant),
+when a node ends early or fails, or at the scenario's overall deadline; a run interrupted by
+Ctrl-C or SIGTERM stops the nodes, waits for their results and the frame log, and says so. In
+every case the partial results are written (``metrics.json`` carries ``error``).
+
+Exit statuses of ``hil run``: 0 done, 1 the run failed (:class:`RunFailed`), 2 bad input
+(:class:`RunError`), 130 interrupted (:class:`RunInterrupted`).
 """
 
 from __future__ import annotations
 
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -17,75 +25,184 @@ from pathlib import Path
 import can
 import numpy as np
 
-from hil.config import RunConfig, RunError, validate
-from hil.nodes import run_ecu_node, run_plant_node, write_json
-from hil.processes import CHILD_STOP_TIMEOUT_S, ChildError, Children
-from hil.results import assemble_metrics, load_trace, write_plot
+from canlayer.transport import TransportError
+from hil.config import RunConfig, RunError, n_ticks, validate
+from hil.nodes import (
+    ECU_REPORT,
+    PLANT_REPORT,
+    progress_printer,
+    run_ecu_node,
+    run_plant_node,
+    write_json,
+)
+from hil.processes import ChildError, Children
+from hil.results import assemble_metrics, load_trace, read_report, write_plot
 from hil.targets import Target
 from plant_emulator.faults import ecu_stop_tick
 
-STALE_RESULTS = ("metrics.json", "ecu_report.json", "plant_report.json", "trace.npz")
+STALL_S = 3.0  # no plant heartbeat for this long: the plant is stopped or stuck
+START_DELAY_S = 0.1  # between GO and the common start time (both children are waiting)
+STALE_RESULTS = ("metrics.json", ECU_REPORT, PLANT_REPORT, "trace.npz", "frames.log",
+                 "plot.png", "bus.dbc", "setpoints.npy", "run_config.json")
 
-__all__ = ["RunConfig", "RunError", "load_trace", "run"]
+__all__ = ["RunConfig", "RunError", "RunFailed", "RunInterrupted", "load_trace", "run"]
 
 
-def _run_processes(cfg: RunConfig, target: Target, rundir: Path, stop: threading.Event) -> None:
+class RunFailed(RunError):
+    """The run started but did not complete as a clean run (exit status 1)."""
+
+    exit_status = 1
+
+
+class RunInterrupted(RunError):
+    """Ctrl-C or SIGTERM stopped the run (exit status 130)."""
+
+    exit_status = 130
+
+
+def overall_deadline_s(cfg: RunConfig) -> float:
+    """A backstop, beyond the stall detection: a lockstep run slower than 1/100 of real time,
+    or a realtime run 50 % over its length, is broken."""
+    if cfg.lockstep:
+        return 60.0 + 100.0 * cfg.duration_s
+    return 30.0 + 1.5 * cfg.duration_s
+
+
+def _run_processes(cfg: RunConfig, target: Target, rundir: Path,
+                   stop: threading.Event) -> str | None:
+    """Run the two children; returns the reason the run failed (None: it completed)."""
     kids = Children()
+    n = n_ticks(cfg)
+    stops_itself = ecu_stop_tick(cfg.parsed_faults(target)) is not None
     try:
         ecu = kids.start("ecu", rundir)
-        kids.wait_ready("ecu")
         plant = kids.start("plant", rundir)
-        stops_itself = ecu_stop_tick(cfg.parsed_faults(target)) is not None
+        kids.wait_ready("ecu")
+        kids.wait_ready("plant")
+        kids.go(time.monotonic_ns() + int(START_DELAY_S * 1e9))
+        t_end = time.monotonic() + overall_deadline_s(cfg)
         while plant.poll() is None:
             if stop.is_set():
-                break
-            if ecu.poll() is not None and (ecu.returncode != 0 or not stops_itself):
-                raise RunError(f"ecu process ended during the run (exit status {ecu.returncode})")
-            time.sleep(0.05)
-        if stop.is_set():
-            return
-        if plant.returncode != 0:
-            raise RunError(f"plant process failed (exit status {plant.returncode})")
+                return None
+            kids.heartbeat("plant", 0.05)
+            if ecu.poll() is not None and ecu.returncode != 0:
+                return (_report_error(rundir / ECU_REPORT)
+                        or f"ecu process ended during the run (exit status {ecu.returncode})")
+            now = time.monotonic()
+            if now - kids.last_beat > STALL_S:
+                return (f"the plant made no progress for {STALL_S:g} s (at tick "
+                        f"{max(kids.last_tick, 0)} of {n}): stopped or stuck")
+            if now > t_end:
+                return f"the run exceeded its overall deadline of {overall_deadline_s(cfg):g} s"
+        if plant.returncode not in (0, 1):
+            return f"plant process failed (exit status {plant.returncode})"
+        if plant.returncode == 0 and ecu.poll() is None and not stops_itself and cfg.lockstep:
+            try:
+                ecu.wait(timeout=2.0)  # it ends after its last tick
+            except subprocess.TimeoutExpired:
+                pass  # terminated below; its report says what it was doing
+        return None
     except ChildError as exc:
-        raise RunError(str(exc)) from None
+        return str(exc)
     finally:
         kids.terminate_all()
 
 
-def _run_threads(cfg: RunConfig, setpoints: np.ndarray, stop: threading.Event) -> None:
+def _report_error(path: Path) -> str | None:
+    try:
+        return read_report(path).get("error")
+    except RunError:
+        return None
+
+
+def _run_threads(cfg: RunConfig, setpoints: np.ndarray, stop: threading.Event) -> str | None:
     ecu_bus = can.Bus(interface="virtual", channel=cfg.channel, receive_own_messages=False)
     plant_bus = can.Bus(interface="virtual", channel=cfg.channel, receive_own_messages=False)
     ecu_stop = threading.Event()
     errors: list[BaseException] = []
+    ready = threading.Barrier(2)
+    t0 = {"ns": 0}
+
+    def start() -> int:
+        if ready.wait() == 0:
+            t0["ns"] = time.monotonic_ns() + int(START_DELAY_S * 1e9)
+        ready.wait()  # both see the same t0
+        return t0["ns"]
 
     def ecu_body() -> None:
         try:
-            run_ecu_node(cfg, ecu_bus, ecu_stop)
+            run_ecu_node(cfg, ecu_bus, ecu_stop, start)
         except BaseException as exc:  # noqa: BLE001 - reported by the main thread
             errors.append(exc)
+            ready.abort()
 
     th = threading.Thread(target=ecu_body, name="ecu", daemon=True)
     th.start()
     try:
-        run_plant_node(cfg, plant_bus, stop, setpoints, progress=True)
+        try:
+            run_plant_node(cfg, plant_bus, stop, start, setpoints,
+                           progress=progress_printer())
+        except threading.BrokenBarrierError:
+            pass
     finally:
         ecu_stop.set()
-        th.join(timeout=CHILD_STOP_TIMEOUT_S)
+        th.join(timeout=3.0)  # a hung firmware task never returns: its watchdog reported it
         ecu_bus.shutdown()
         plant_bus.shutdown()
     if errors:
         raise errors[0]
+    return None
 
 
-def run(cfg: RunConfig) -> dict:
+def _failure(cfg: RunConfig, rundir: Path, stopped: bool, reason: str | None,
+             n: int) -> str | None:
+    """The run's failure from what the nodes reported (None: a clean run)."""
+    if reason is not None:
+        return reason
+    plant = _read(rundir / PLANT_REPORT)
+    ecu = _read(rundir / ECU_REPORT)
+    if plant is None:
+        return "plant_report.json missing: the plant process did not finish"
+    if plant.get("error"):
+        return plant["error"]
+    if ecu is not None and ecu.get("error"):
+        return ecu["error"]
+    ticks = plant["plant"]["ticks"]
+    if not stopped and ticks < n:
+        return (f"the plant process was stopped at tick {ticks} of {n} (a signal to the child "
+                "alone, or it ended early)")
+    if ecu is None:
+        return "ecu_report.json missing: the ECU process did not finish"
+    return None
+
+
+def _read(path: Path) -> dict | None:
+    try:
+        return read_report(path)
+    except RunError:
+        return None
+
+
+def run(cfg: RunConfig, announce: bool = False) -> dict:
+    """Run one scenario; ``announce`` prints the bus (and any physical-bus note) to stderr."""
     target, setpoints, spec = validate(cfg)
+    try:
+        check_bus_is_ours(cfg)
+    except TransportError as exc:
+        raise RunError(str(exc)) from None
+    if announce:
+        hint = (f" (python -m can.logger -i unixcan -c {cfg.channel} joins it)"
+                if cfg.interface == "unixcan" else "")
+        print(f"bus: {cfg.interface} channel {cfg.channel}{hint}", file=sys.stderr)
+        if cfg.bus_note:
+            print(f"note: {cfg.bus_note}", file=sys.stderr)
     rundir = Path(cfg.out)
     try:
         rundir.mkdir(parents=True, exist_ok=True)
+        for stale in STALE_RESULTS:
+            (rundir / stale).unlink(missing_ok=True)
     except OSError as exc:
-        raise RunError(f"cannot create output directory {rundir}: {exc.strerror}") from None
-    for stale in STALE_RESULTS:
-        (rundir / stale).unlink(missing_ok=True)
+        raise RunError(f"cannot use output directory {rundir}: {exc.strerror or exc}") from None
     cfg.save(rundir)
     (rundir / "bus.dbc").write_text(spec.merged_dbc_text())
     np.save(rundir / "setpoints.npy", setpoints)
@@ -99,15 +216,57 @@ def run(cfg: RunConfig) -> dict:
         signal.signal(s, on_signal)
     try:
         if cfg.interface == "virtual":
-            _run_threads(cfg, setpoints, stop)
+            reason = _run_threads(cfg, setpoints, stop)
         else:
-            _run_processes(cfg, target, rundir, stop)
+            reason = _run_processes(cfg, target, rundir, stop)
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-    metrics = assemble_metrics(cfg, target, spec, rundir)
+    failure = _failure(cfg, rundir, stop.is_set(), reason, n_ticks(cfg))
+    try:
+        metrics = assemble_metrics(cfg, target, spec, rundir)
+    except RunError as exc:
+        if failure is None and not stop.is_set():
+            raise
+        metrics = {"error": failure or str(exc), "partial": True}
     metrics["interrupted"] = stop.is_set()
+    metrics["error"] = failure
     write_json(rundir / "metrics.json", metrics)
-    if cfg.plot:
-        write_plot(cfg, target, spec, rundir)
+    if cfg.plot and (rundir / "trace.npz").exists():
+        try:
+            write_plot(cfg, target, spec, rundir)
+        except (OSError, ValueError, KeyError):
+            pass  # a partial trace too short to draw is not the run's failure
+    if stop.is_set():
+        raise RunInterrupted(f"interrupted; partial results in {rundir}/")
+    if failure is not None:
+        raise RunFailed(f"{failure}; partial results in {rundir}/")
     return metrics
+
+
+QUIET_CHECK_S = 0.2  # a socketcan bus must carry no frame for this long before a run starts
+
+
+def check_bus_is_ours(cfg: RunConfig) -> None:
+    """Refuse a channel that other members or other traffic are on (unless ``share_bus``)."""
+    if cfg.share_bus or cfg.interface == "virtual":
+        return
+    if cfg.interface == "unixcan":
+        from canlayer.transport.unixcan import live_members
+
+        members = live_members(cfg.channel or "")
+        if members:
+            raise RunError(
+                f"unixcan channel {cfg.channel!r} already has {len(members)} member(s) "
+                f"({', '.join(members[:3])}): another run or tool is on it; use another "
+                "--channel, or --share-bus to join it anyway")
+        return
+    from canlayer.transport import open_bus
+
+    with open_bus(cfg.interface, cfg.channel or "") as bus:
+        msg = bus.recv(timeout=QUIET_CHECK_S)
+    if msg is not None:
+        raise RunError(
+            f"{cfg.interface} {cfg.channel} is not quiet (frame 0x{msg.arbitration_id:X} within "
+            f"{QUIET_CHECK_S:g} s): another run or node is on it; stop it, use another "
+            "interface, or --share-bus to run anyway")

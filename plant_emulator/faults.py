@@ -10,6 +10,8 @@ target's ``fault_message``, ``ETB_SENSORS`` for the throttle):
 * ``counter-repeat:N@T``  the next N sensor frames from T repeat the previous alive counter
 * ``plant-stop@T``        the plant stops transmitting for good (the bench's sync goes on)
 * ``ecu-stop@T``          the ECU stops at tick T (no more frames: a crashed or unpowered ECU)
+* ``ecu-hang@T``          the ECU's firmware task never returns from tick T (a stuck loop): the
+  ECU's task watchdog must catch it
 
 A target adds its own kinds (the throttle: ``tps2-offset:PCT@T``), applied by its bench.
 """
@@ -29,7 +31,9 @@ GENERIC_FAULTS: dict[str, str | None] = {
     "counter-repeat": "N",
     "plant-stop": None,
     "ecu-stop": None,
+    "ecu-hang": None,
 }
+ECU_SIDE_FAULTS = ("ecu-stop", "ecu-hang")
 WHOLE_NUMBER_UNITS = ("N", "MS")
 
 _SPEC = re.compile(r"^(?P<kind>[a-z0-9-]+)(?::(?P<value>[^@]+))?@(?P<at>.+)$")
@@ -92,8 +96,9 @@ def parse_fault(spec: str, kinds: Mapping[str, str | None] = GENERIC_FAULTS) -> 
     return Fault(kind, value, int(round(at * 1000)))
 
 
-def ecu_stop_tick(faults: Iterable[Fault]) -> int | None:
-    ticks = [f.at_tick for f in faults if f.kind == "ecu-stop"]
+def ecu_stop_tick(faults: Iterable[Fault], kind: str = "ecu-stop") -> int | None:
+    """The first tick of an ECU-side fault (``ecu-stop`` or ``ecu-hang``), or None."""
+    ticks = [f.at_tick for f in faults if f.kind == kind]
     return min(ticks) if ticks else None
 
 

@@ -172,6 +172,23 @@ def _encode(msg: can.Message) -> bytes:
     return _pack(_MAGIC, flags, msg.dlc, len(data), msg.arbitration_id, data)
 
 
+def live_members(channel: str) -> list[str]:
+    """Socket files of the members on ``channel`` now (a dead member's stale file removed)."""
+    path = channel_dir(channel)
+    try:
+        names = sorted(n for n in os.listdir(path) if n.endswith(SOCK_SUFFIX))
+    except OSError:
+        return []
+    live = []
+    for n in names:
+        full = os.path.join(path, n)
+        if _is_stale(full):
+            _unlink_stale(full)
+        else:
+            live.append(n)
+    return live
+
+
 class UnixCanBus(can.BusABC):
     """CAN bus over Unix-domain datagram sockets in a shared directory (see module docstring).
 

@@ -66,6 +66,12 @@ class Executive:
         """Watchdog refresh; called by the application at the end of its base task."""
         self._kicked = True
 
+    def skip(self, n: int) -> None:
+        """``n`` timer interrupts were lost (the host did not schedule the ECU in time): the
+        tick counter advances as a hardware timer does, no task runs for them, and the
+        watchdog, which guards the firmware's own task, does not count them."""
+        self.tick_count += n
+
     def tick(self) -> None:
         t = self.tick_count
         self._run(self.app.task_1ms, t)

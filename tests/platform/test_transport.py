@@ -556,10 +556,17 @@ def test_unknown_transport_lists_valid_names() -> None:
     assert all(name in text for name in TRANSPORTS)
 
 
-def test_explicit_transports() -> None:
-    assert resolve_transport("unix", None) == ("unixcan", "hil0")
-    assert resolve_transport("unix", "bus3") == ("unixcan", "bus3")
-    assert resolve_transport("virtual", None) == ("virtual", "hil0")
+def test_explicit_transports_leave_the_channel_to_the_run() -> None:
+    assert resolve_transport("unix", None) == ("unixcan", None, False, None)
+    assert resolve_transport("unix", "bus3") == ("unixcan", "bus3", False, None)
+    assert resolve_transport("virtual", None) == ("virtual", None, False, None)
+
+
+@pytest.mark.parametrize("channel", ["a b", "a/b", "", "x" * 65, "-lead", "ch\n"])
+def test_bad_channel_names_are_refused(channel: str) -> None:
+    with pytest.raises(TransportError) as info:
+        resolve_transport("unix", channel)
+    assert "\n" not in str(info.value)
 
 
 @pytest.mark.skipif(transport.socketcan_available(), reason="this kernel has AF_CAN")
@@ -575,24 +582,77 @@ def test_socketcan_missing_interface(monkeypatch: pytest.MonkeyPatch) -> None:
         resolve_transport("socketcan", "vcan9")
 
 
+def test_socketcan_on_a_physical_interface_says_so(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(transport, "socketcan_available", lambda: True)
+    monkeypatch.setattr(transport, "netdev_exists", lambda name: True)
+    choice = resolve_transport("socketcan", "can0")
+    assert choice.physical and "physical bus socketcan can0" in (choice.note or "")
+    assert not resolve_transport("socketcan", "vcan3").physical
+
+
+def test_a_named_adapter_is_physical_and_needs_a_channel() -> None:
+    choice = resolve_transport("pcan", "PCAN_USBBUS1")
+    assert choice == ("pcan", "PCAN_USBBUS1", True,
+                      "transmitting on the physical bus pcan PCAN_USBBUS1")
+    with pytest.raises(TransportError, match="needs --channel"):
+        resolve_transport("pcan", None)
+
+
+@pytest.mark.parametrize("name", ["socketcand", "udp" + "_multicast"])
+def test_network_interfaces_are_refused(name: str) -> None:
+    with pytest.raises(TransportError, match="over the network"):
+        resolve_transport(name, "x")
+    with pytest.raises(TransportError, match="over the network"):
+        open_bus(name, "x")
+
+
 def test_auto_falls_back_to_unixcan(no_can_config: Path) -> None:
     if transport.socketcan_available() and transport.netdev_exists("vcan0"):
-        assert resolve_transport("auto", None) == ("socketcan", "vcan0")
+        assert resolve_transport("auto", None)[:2] == ("socketcan", "vcan0")
     else:
-        assert resolve_transport("auto", None) == ("unixcan", "hil0")
-        assert resolve_transport("auto", "bus2") == ("unixcan", "bus2")
+        assert resolve_transport("auto", None) == ("unixcan", None, False, None)
+        assert resolve_transport("auto", "bus2") == ("unixcan", "bus2", False, None)
 
 
-def test_auto_uses_environment(no_can_config: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_auto_uses_a_local_bus_from_the_environment(no_can_config: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("CAN_INTERFACE", "virtual")
     monkeypatch.setenv("CAN_CHANNEL", "envbus")
-    assert resolve_transport("auto", None) == ("virtual", "envbus")
-    assert resolve_transport("auto", "cli") == ("virtual", "cli")
+    assert resolve_transport("auto", None)[:2] == ("virtual", "envbus")
+    assert resolve_transport("auto", "cli")[:2] == ("virtual", "cli")
 
 
 def test_auto_uses_canrc(no_can_config: Path) -> None:
     (no_can_config / ".canrc").write_text("[default]\ninterface = unixcan\nchannel = rcbus\n")
-    assert resolve_transport("auto", None) == ("unixcan", "rcbus")
+    assert resolve_transport("auto", None)[:2] == ("unixcan", "rcbus")
+
+
+@pytest.mark.parametrize("config", [
+    {"CAN_INTERFACE": "pcan", "CAN_CHANNEL": "PCAN_USBBUS1"},
+    {"CAN_INTERFACE": "socketcan", "CAN_CHANNEL": "can0"},
+    {"CAN_INTERFACE": "kvaser"},
+])
+def test_auto_never_picks_a_physical_bus_from_the_configuration(
+        no_can_config: Path, monkeypatch: pytest.MonkeyPatch, config: dict[str, str]) -> None:
+    for k, v in config.items():
+        monkeypatch.setenv(k, v)
+    choice = resolve_transport("auto", None)
+    assert choice.interface in ("unixcan", "socketcan") and not choice.physical
+    assert choice.channel is None or choice.channel.startswith("vcan")
+    assert "never uses" in (choice.note or "") and config["CAN_INTERFACE"] in choice.note
+
+
+def test_auto_never_picks_a_physical_bus_from_canrc(no_can_config: Path) -> None:
+    (no_can_config / ".canrc").write_text("[default]\ninterface = pcan\nchannel = PCAN_USBBUS1\n")
+    choice = resolve_transport("auto", None)
+    assert not choice.physical and choice.interface != "pcan"
+
+
+def test_a_misspelt_configured_interface_is_refused(no_can_config: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "bogusif")
+    with pytest.raises(TransportError, match="unknown interface 'bogusif'"):
+        resolve_transport("auto", None)
 
 
 def test_open_bus_and_errors() -> None:
