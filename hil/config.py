@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from canlayer.dbc import BusSpec, DbcError
 from canlayer.timebase import TICK_S
@@ -100,7 +99,17 @@ def parse_sets(items: list[str]) -> dict[str, str]:
     return out
 
 
-def validate(cfg: RunConfig) -> tuple[Target, np.ndarray, BusSpec]:
+def setpoints_for(cfg: RunConfig, target: Target) -> Sequence[float]:
+    """The run's per-tick setpoints (the plant child rebuilds them from the config)."""
+    if cfg.profile_csv:
+        return target.load_profile_csv(cfg.profile_csv, cfg.duration_s)
+    if cfg.profile not in target.profiles:
+        raise RunError(f"unknown profile {cfg.profile!r} (choose from "
+                       f"{', '.join(target.profiles)} or use --profile-csv)")
+    return target.make_profile(cfg.profile, cfg.duration_s, cfg.seed)
+
+
+def validate(cfg: RunConfig) -> tuple[Target, Sequence[float], BusSpec]:
     """Check everything before a process starts; returns the target, setpoints and bus."""
     try:
         target = cfg.get_target()
@@ -117,16 +126,10 @@ def validate(cfg: RunConfig) -> tuple[Target, np.ndarray, BusSpec]:
         raise RunError(f"target {target.name} has no option {sorted(unknown)[0]!r}")
     if not (cfg.duration_s > 0) or cfg.duration_s > MAX_DURATION_S:
         raise RunError(f"bad --duration {cfg.duration_s!r}: seconds > 0 expected")
+    if cfg.profile is None and not cfg.profile_csv:
+        cfg.profile = target.default_profile
     try:
-        if cfg.profile_csv:
-            setpoints = target.load_profile_csv(cfg.profile_csv, cfg.duration_s)
-        else:
-            profile = cfg.profile or target.default_profile
-            if profile not in target.profiles:
-                raise RunError(f"unknown profile {profile!r} (choose from "
-                               f"{', '.join(target.profiles)} or use --profile-csv)")
-            cfg.profile = profile
-            setpoints = target.make_profile(profile, cfg.duration_s, cfg.seed)
+        setpoints = setpoints_for(cfg, target)
         target.ecu.build_calibration(cfg.calibration_overrides(target))  # derived values too
         cfg.parsed_faults(target)
         spec = target.bus_spec()

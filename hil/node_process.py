@@ -42,10 +42,8 @@ def main(argv: list[str]) -> int:
 
 
 def _run(role: str, rundir: Path, stop: threading.Event) -> int:
-    import numpy as np
-
     from canlayer.transport import open_bus
-    from hil.config import RunConfig
+    from hil.config import RunConfig, setpoints_for
     from hil.nodes import progress_printer, run_ecu_node, run_plant_node
     from hil.processes import EXIT_WATCHDOG, GO_WORD, READY_LINE, TICK_WORD
 
@@ -68,7 +66,7 @@ def _run(role: str, rundir: Path, stop: threading.Event) -> int:
             report = run_ecu_node(cfg, bus, stop, start, ready,
                                   after_watchdog=lambda: os._exit(EXIT_WATCHDOG))
         else:
-            setpoints = np.load(rundir / "setpoints.npy")
+            setpoints = setpoints_for(cfg, cfg.get_target())
             show = progress_printer()
 
             def progress(k: int, n: int) -> None:

@@ -13,7 +13,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import can
@@ -77,7 +77,7 @@ def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: 
 
 
 def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: StartClock,
-                   setpoints: np.ndarray, ready: Callable[[], None] | None = None,
+                   setpoints: Sequence[float], ready: Callable[[], None] | None = None,
                    progress: Callable[[int, int], None] | None = None) -> dict:
     target = cfg.get_target()
     spec = target.bus_spec()

@@ -20,10 +20,10 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import can
-import numpy as np
 
 from canlayer.transport import TransportError
 from hil.config import RunConfig, RunError, n_ticks, validate
@@ -115,7 +115,8 @@ def _report_error(path: Path) -> str | None:
         return None
 
 
-def _run_threads(cfg: RunConfig, setpoints: np.ndarray, stop: threading.Event) -> str | None:
+def _run_threads(cfg: RunConfig, setpoints: Sequence[float],
+                 stop: threading.Event) -> str | None:
     ecu_bus = can.Bus(interface="virtual", channel=cfg.channel, receive_own_messages=False)
     plant_bus = can.Bus(interface="virtual", channel=cfg.channel, receive_own_messages=False)
     ecu_stop = threading.Event()
@@ -205,7 +206,6 @@ def run(cfg: RunConfig, announce: bool = False) -> dict:
         raise RunError(f"cannot use output directory {rundir}: {exc.strerror or exc}") from None
     cfg.save(rundir)
     (rundir / "bus.dbc").write_text(spec.merged_dbc_text())
-    np.save(rundir / "setpoints.npy", setpoints)
     stop = threading.Event()
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 

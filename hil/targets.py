@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import importlib
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,8 +53,10 @@ class Target:
     """Everything ``hil run`` needs about one target (see the module docstring).
 
     ``make_profile(name, duration_s, seed)`` and ``load_profile_csv(path, duration_s)`` give the
-    per-tick setpoints; ``metrics(trace, values)`` the target's metrics from the plant trace and
-    the resolved calibration values; ``plot(trace, path, title)`` draws ``plot.png``;
+    per-tick setpoints (a sequence: ``len()`` ticks and ``[k]``; the throttle's generate
+    themselves in chunks, so a run of any length holds one chunk); ``metrics(trace, values,
+    states)`` the target's metrics from the plant trace, the resolved calibration values and the
+    state names; ``plot(trace, path, title, states)`` draws ``plot.png``.
     """
 
     name: str
@@ -64,8 +66,8 @@ class Target:
     profiles: tuple[str, ...]
     default_profile: str
     csv_header: str
-    make_profile: Callable[[str, float, int], np.ndarray]
-    load_profile_csv: Callable[[str, float], np.ndarray]
+    make_profile: Callable[[str, float, int], Sequence[float]]
+    load_profile_csv: Callable[[str, float], Sequence[float]]
     metrics: Callable[[dict[str, np.ndarray], Mapping[str, Any]], dict]
     plot: Callable[[dict[str, np.ndarray], Path, str], None]
     key_metrics: tuple[str, ...] = ()

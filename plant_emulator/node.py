@@ -70,7 +70,7 @@ def _corrupt_position(spec: BusSpec, message: str) -> tuple[int, int]:
 
 class PlantNode:
     def __init__(self, definition: PlantDefinition, spec: BusSpec, bench: Bench,
-                 setpoints: np.ndarray, faults: list[Fault], lockstep: bool) -> None:
+                 setpoints: Sequence[float], faults: list[Fault], lockstep: bool) -> None:
         self.definition = definition
         self.bench = bench
         self.n_ticks = len(setpoints)

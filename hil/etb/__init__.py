@@ -8,7 +8,7 @@ from firmware.etb import ECU
 from firmware.etb.calibration import PARAMS
 from hil.etb.metrics import etb_metrics
 from hil.etb.plot import plot_run
-from hil.etb.profiles import CSV_HEADER, PROFILES, load_profile_csv, make_profile
+from hil.etb.profiles import CSV_HEADER, PROFILES, csv_setpoints, profile_setpoints
 from hil.targets import Target, TargetOption
 from plant_emulator.etb import PLANT
 
@@ -20,8 +20,8 @@ TARGET = Target(
     profiles=PROFILES,
     default_profile="step",
     csv_header=CSV_HEADER,
-    make_profile=make_profile,
-    load_profile_csv=load_profile_csv,
+    make_profile=profile_setpoints,
+    load_profile_csv=csv_setpoints,
     metrics=etb_metrics,
     plot=plot_run,
     key_metrics=("rms_error_pct", "max_abs_error_pct", "rise_time_ms", "rise_time_bound_ms",

@@ -46,6 +46,8 @@ printed to the user as ``error: <message>``.
 from __future__ import annotations
 
 import math
+import re
+import stat
 from collections.abc import Callable
 from pathlib import Path
 
@@ -95,39 +97,42 @@ def n_ticks(duration_s: float) -> int:
     return n
 
 
-def _times(n: int) -> np.ndarray:
-    """Tick times [s] for ``n`` ticks: ``k * 1 ms``."""
-    return np.arange(n, dtype=np.float64) * TICK_S
+Evaluator = Callable[[np.ndarray], np.ndarray]
+"""Setpoints at an array of tick indices (random access: a run takes them in chunks)."""
 
 
-def _with_hold(n: int, hold_pct: float, body: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+def _with_hold(hold_pct: float, body: Callable[[np.ndarray], np.ndarray]) -> Evaluator:
     """``hold_pct`` for the first HOLD_TICKS ticks, then ``body(tau)`` with ``tau = t - t0`` [s]."""
-    out = np.full(n, float(hold_pct))
-    if n > HOLD_TICKS:
-        tau = _times(n - HOLD_TICKS)
-        out[HOLD_TICKS:] = body(tau)
-    return out
+
+    def evaluate(ks: np.ndarray) -> np.ndarray:
+        out = np.full(ks.shape, float(hold_pct))
+        moving = ks >= HOLD_TICKS
+        if moving.any():
+            out[moving] = body((ks[moving] - HOLD_TICKS) * TICK_S)
+        return out
+
+    return evaluate
 
 
-def _step(n: int, seed: int) -> np.ndarray:
-    return _with_hold(n, 10.0, lambda tau: np.full(tau.shape, 80.0))
+def _step(n: int, seed: int) -> Evaluator:
+    return _with_hold(10.0, lambda tau: np.full(tau.shape, 80.0))
 
 
 _STAIR_CYCLE = np.array([20, 30, 40, 50, 60, 70, 80, 70, 60, 50, 40, 30, 20, 10], dtype=float)
 _STAIR_DWELL_S = 0.5
 
 
-def _staircase(n: int, seed: int) -> np.ndarray:
+def _staircase(n: int, seed: int) -> Evaluator:
     def body(tau: np.ndarray) -> np.ndarray:
         ticks = np.rint(tau / TICK_S).astype(np.int64)
         idx = (ticks // round(_STAIR_DWELL_S / TICK_S)) % len(_STAIR_CYCLE)
         return _STAIR_CYCLE[idx]
 
-    return _with_hold(n, 10.0, body)
+    return _with_hold(10.0, body)
 
 
-def _sine(n: int, seed: int) -> np.ndarray:
-    return _with_hold(n, 50.0, lambda tau: 50.0 + 30.0 * np.sin(2.0 * np.pi * 1.0 * tau))
+def _sine(n: int, seed: int) -> Evaluator:
+    return _with_hold(50.0, lambda tau: 50.0 + 30.0 * np.sin(2.0 * np.pi * 1.0 * tau))
 
 
 def log_chirp_phase(tau: np.ndarray, f0_hz: float, f1_hz: float, span_s: float) -> np.ndarray:
@@ -138,11 +143,10 @@ def log_chirp_phase(tau: np.ndarray, f0_hz: float, f1_hz: float, span_s: float) 
     return 2.0 * np.pi * f0_hz * span_s / math.log(ratio) * (ratio ** (tau / span_s) - 1.0)
 
 
-def _sweep(n: int, seed: int) -> np.ndarray:
+def _sweep(n: int, seed: int) -> Evaluator:
     span_s = (n - HOLD_TICKS) * TICK_S
-    return _with_hold(
-        n, 50.0, lambda tau: 50.0 + 20.0 * np.sin(log_chirp_phase(tau, 0.2, 10.0, span_s))
-    )
+    return _with_hold(50.0, lambda tau: 50.0 + 20.0 * np.sin(log_chirp_phase(tau, 0.2, 10.0,
+                                                                             span_s)))
 
 
 def first_order_hold_filter(levels: np.ndarray, tau_s: float, dt_s: float = TICK_S) -> np.ndarray:
@@ -152,31 +156,50 @@ def first_order_hold_filter(levels: np.ndarray, tau_s: float, dt_s: float = TICK
     constant segment of ``u`` in closed form, so it is fast for piecewise-constant inputs.
     """
     u = np.asarray(levels, dtype=np.float64)
-    y = np.empty_like(u)
-    if u.size == 0:
-        return y
-    decay = math.exp(-dt_s / tau_s)
-    edges = np.flatnonzero(np.diff(u)) + 1
-    starts = np.concatenate(([0], edges))
-    stops = np.concatenate((edges, [u.size]))
-    y_prev = u[0]
-    for a, b in zip(starts, stops, strict=True):
-        level = u[a]
-        k = np.arange(1, b - a + 1, dtype=np.float64)
-        y[a:b] = level + (y_prev - level) * decay**k
-        y_prev = y[b - 1]
-    return y
+    starts = np.concatenate(([0], np.flatnonzero(np.diff(u)) + 1)) if u.size else np.zeros(0, int)
+    return _Segments(starts, u[starts], tau_s, dt_s, u.size)(np.arange(u.size))
 
 
-def _random(n: int, seed: int) -> np.ndarray:
+class _Segments:
+    """A piecewise-constant input through a first-order low-pass, evaluated at any ticks.
+
+    Segment ``j`` holds ``levels[j]`` from tick ``starts[j]``; the output of its ``i``-th tick
+    (i = 1, 2, ...) is ``level + (y0 - level) * decay**i`` with ``y0`` the output at the end of
+    the previous segment (``levels[0]`` before the first), the same closed form per segment as
+    a pass over the whole run would use, so any chunk is bit-identical to it.
+    """
+
+    def __init__(self, starts: np.ndarray, levels: np.ndarray, tau_s: float, dt_s: float,
+                 n: int) -> None:
+        self.starts = np.asarray(starts, dtype=np.int64)
+        self.levels = np.asarray(levels, dtype=np.float64)
+        self.decay = math.exp(-dt_s / tau_s)
+        ends = np.concatenate((self.starts[1:], [n]))
+        y0 = np.empty(len(self.starts))
+        y_prev = self.levels[0] if len(self.levels) else 0.0
+        for j, (a, b) in enumerate(zip(self.starts, ends, strict=True)):
+            y0[j] = y_prev
+            level = self.levels[j]
+            y_prev = level + (y_prev - level) * self.decay ** float(b - a)
+        self.y0 = y0
+
+    def __call__(self, ks: np.ndarray) -> np.ndarray:
+        j = np.searchsorted(self.starts, ks, side="right") - 1
+        level = self.levels[j]
+        i = (ks - self.starts[j] + 1).astype(np.float64)
+        return level + (self.y0[j] - level) * self.decay**i
+
+
+def _random(n: int, seed: int) -> Evaluator:
     rng = np.random.default_rng([seed, 0x5EED_0001])
-    u = np.full(n, 10.0)
+    starts, levels = [0], [10.0]
     k = HOLD_TICKS
     while k < n:
         dwell = int(rng.integers(200, 601))
-        u[k : k + dwell] = rng.uniform(15.0, 85.0)
+        starts.append(k)
+        levels.append(rng.uniform(15.0, 85.0))
         k += dwell
-    return first_order_hold_filter(u, 0.020)
+    return _Segments(np.array(starts), np.array(levels), 0.020, TICK_S, n)
 
 
 class _Knots:
@@ -246,22 +269,28 @@ def _track_knots(rng: np.random.Generator, end_s: float) -> _Knots:
     return k
 
 
-def _track(n: int, seed: int) -> np.ndarray:
+def _track(n: int, seed: int) -> Evaluator:
     rng = np.random.default_rng([seed, 0x5EED_0002])
-    t = _times(n)
-    knots = _track_knots(rng, t[-1] + TICK_S)
-    base = np.interp(t, knots.t, knots.v)
+    t_last = (n - 1) * TICK_S
+    knots = _track_knots(rng, t_last + TICK_S)
     # Smooth foot jitter (~0.5 %) on partial throttle only, knots every 50 ms.
-    jt = np.arange(0.0, t[-1] + 0.1, 0.05)
+    jt = np.arange(0.0, t_last + 0.1, 0.05)
     jitter_rng = np.random.default_rng([seed, 0x5EED_0003])  # independent of the duration
-    jitter = np.interp(t, jt, jitter_rng.normal(0.0, 0.5, jt.size))
-    partial = np.clip((base - 12.0) / 5.0, 0.0, 1.0) * np.clip((88.0 - base) / 5.0, 0.0, 1.0)
-    out = base + jitter * partial
-    out[: min(HOLD_TICKS, n)] = 10.0
-    return np.clip(out, 0.0, 100.0)
+    jv = jitter_rng.normal(0.0, 0.5, jt.size)
+
+    def evaluate(ks: np.ndarray) -> np.ndarray:
+        t = ks * TICK_S
+        base = np.interp(t, knots.t, knots.v)
+        jitter = np.interp(t, jt, jv)
+        partial = np.clip((base - 12.0) / 5.0, 0.0, 1.0) * np.clip((88.0 - base) / 5.0, 0.0, 1.0)
+        out = base + jitter * partial
+        out[ks < HOLD_TICKS] = 10.0
+        return np.clip(out, 0.0, 100.0)
+
+    return evaluate
 
 
-_MAKERS: dict[str, Callable[[int, int], np.ndarray]] = {
+_MAKERS: dict[str, Callable[[int, int], Evaluator]] = {
     "step": _step,
     "staircase": _staircase,
     "sine": _sine,
@@ -269,6 +298,54 @@ _MAKERS: dict[str, Callable[[int, int], np.ndarray]] = {
     "random": _random,
     "track": _track,
 }
+
+CHUNK_TICKS = 8192
+
+
+class Setpoints:
+    """One setpoint per tick, generated in chunks of ``CHUNK_TICKS`` on demand: a run of any
+    length holds one chunk, never the whole profile. ``sp[k]`` is tick ``k``'s setpoint;
+    ``len(sp)`` the run's ticks; ``sp.array()`` the whole profile (tests, small runs)."""
+
+    def __init__(self, evaluate: Evaluator, n: int) -> None:
+        self.evaluate = evaluate
+        self.n = n
+        self._k0 = 0
+        self._chunk = np.zeros(0)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, k: int) -> float:
+        i = k - self._k0
+        if not 0 <= i < len(self._chunk):
+            if not 0 <= k < self.n:
+                raise IndexError(k)
+            self._k0 = k
+            self._chunk = self.evaluate(np.arange(k, min(k + CHUNK_TICKS, self.n)))
+            i = 0
+        return float(self._chunk[i])
+
+    def array(self) -> np.ndarray:
+        return np.ascontiguousarray(self.evaluate(np.arange(self.n)), dtype=np.float64)
+
+
+def _seed(seed: object) -> int:
+    try:
+        seed_i = int(seed)  # type: ignore[call-overload]
+    except (TypeError, ValueError):
+        raise ProfileError(f"seed must be an integer, got {seed!r}") from None
+    if seed_i < 0:
+        raise ProfileError(f"seed must be >= 0, got {seed_i}")
+    return seed_i
+
+
+def profile_setpoints(name: str, duration_s: float, seed: int = 0) -> Setpoints:
+    """The setpoints of profile ``name`` (one of PROFILES), generated in chunks."""
+    if name not in _MAKERS:
+        raise ProfileError(f"unknown profile {name!r} (choose from {', '.join(PROFILES)})")
+    n = n_ticks(duration_s)
+    return Setpoints(_MAKERS[name](n, _seed(seed)), n)
 
 
 def make_profile(name: str, duration_s: float, seed: int = 0) -> np.ndarray:
@@ -279,22 +356,32 @@ def make_profile(name: str, duration_s: float, seed: int = 0) -> np.ndarray:
     same (name, duration, seed) always gives the same array.  See the module docstring
     for the definitions.
     """
-    if name not in _MAKERS:
-        raise ProfileError(f"unknown profile {name!r} (choose from {', '.join(PROFILES)})")
-    n = n_ticks(duration_s)
-    try:
-        seed_i = int(seed)
-    except (TypeError, ValueError):
-        raise ProfileError(f"seed must be an integer, got {seed!r}") from None
-    if seed_i < 0:
-        raise ProfileError(f"seed must be >= 0, got {seed_i}")
-    out = np.ascontiguousarray(_MAKERS[name](n, seed_i), dtype=np.float64)
-    assert out.shape == (n,)
-    return out
+    return profile_setpoints(name, duration_s, seed).array()
+
+
+CSV_MAX_BYTES = 16 << 20  # a profile is points, not samples: 16 MiB is ~1M rows
+_NUMBER = re.compile(r"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf(?:inity)?|nan)",
+                     re.IGNORECASE)  # non-finite words parse, to be refused as not finite
 
 
 def _parse_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Parse and validate a ``t_s,setpoint_pct`` file; returns (times [s], setpoints [%])."""
+    """Parse and validate a ``t_s,setpoint_pct`` file; returns (times [s], setpoints [%]).
+
+    The read is bounded: a regular file of at most ``CSV_MAX_BYTES`` (so ``/dev/zero`` or a
+    FIFO is refused, never read forever); numbers are plain decimals (``1e3`` yes, ``1_0`` and
+    ``0x10`` no, though Python's ``float`` takes ``1_0``)."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise ProfileError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise ProfileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ProfileError(f"{path}: is a directory, not a CSV file")
+    if not stat.S_ISREG(st.st_mode):
+        raise ProfileError(f"{path}: not a regular file (a device, FIFO or socket)")
+    if st.st_size > CSV_MAX_BYTES:
+        raise ProfileError(f"{path}: {st.st_size} bytes, more than the {CSV_MAX_BYTES} allowed")
     try:
         text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
@@ -324,6 +411,8 @@ def _parse_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
         parsed: list[float] = []
         for name, field in zip(("t_s", "setpoint_pct"), fields, strict=True):
             try:
+                if not _NUMBER.fullmatch(field):
+                    raise ValueError(field)
                 x = float(field)
             except ValueError:
                 raise ProfileError(f"{path}:{lineno}: {name} is not a number: '{field}'") from None
@@ -360,6 +449,11 @@ def load_profile_csv(path: str | Path, duration_s: float) -> np.ndarray:
     wrong header, wrong number of fields, non-numeric or non-finite field, negative or
     non-increasing time, or setpoint out of range.
     """
+    return csv_setpoints(path, duration_s).array()
+
+
+def csv_setpoints(path: str | Path, duration_s: float) -> Setpoints:
+    """:func:`load_profile_csv` as chunked setpoints (the points are read once, bounded)."""
     n = n_ticks(duration_s)
     ts, vs = _parse_csv(Path(path))
-    return np.interp(_times(n), ts, vs).astype(np.float64)
+    return Setpoints(lambda ks: np.interp(ks * TICK_S, ts, vs).astype(np.float64), n)

@@ -11,6 +11,8 @@ switches the bridge off.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from canlayer.dbc import BusSpec
@@ -33,10 +35,10 @@ TRACE_COLUMNS = (
 class EtbBench:
     trace_columns = TRACE_COLUMNS
 
-    def __init__(self, spec: BusSpec, setpoints_pct: np.ndarray, seed: int,
+    def __init__(self, spec: BusSpec, setpoints_pct: Sequence[float], seed: int,
                  params: EtbParams = DEFAULT_ETB) -> None:
         self.plant = EtbPlant(params, seed=seed)
-        self.setpoints = np.asarray(setpoints_pct, dtype=np.float64)
+        self.setpoints = setpoints_pct  # per-tick, % (chunked: len() and [k])
         lay = {name: spec[name].layout for name in
                ("THROTTLE_DEMAND", "ETB_SENSORS", "PLANT_AUX", "ETB_ACTUATION", "ETB_STATUS",
                 "ETB_CONTROL")}
