@@ -167,6 +167,52 @@ def bus_load_from_frames(
     return _window_result(pcts, n, bits_total, window_s, bitrate)
 
 
+class BusLoadMeter:
+    """:func:`bus_load_from_frames` fed one frame at a time, in constant memory per window
+    (a frame log of any length keeps only bit counts per window, not its timestamps).
+
+    Frames must come in time order (a lockstep log's modelled timeline, a realtime log's
+    clock); ``result()`` equals ``bus_load_from_frames`` of the same frames.
+    """
+
+    def __init__(self, bitrate: int = CAN_BITRATE_DEFAULT, window_s: float = 1.0,
+                 worst_case: bool = True) -> None:
+        self.bitrate = bitrate
+        self.window_s = window_s
+        self.worst_case = worst_case
+        self.tol = 1e-6 * window_s
+        self.t0: float | None = None
+        self.last = 0.0
+        self.max_gap = 0.0
+        self.n = 0
+        self.bits: dict[int, int] = {}
+
+    def add(self, t: float, dlc: int, extended: bool = False) -> None:
+        if self.t0 is None:
+            self.t0 = t
+        elif t - self.last > self.max_gap:
+            self.max_gap = t - self.last
+        self.last = max(self.last, t)
+        k = int((t - self.t0 + self.tol) // self.window_s)
+        self.bits[k] = self.bits.get(k, 0) + frame_bits(dlc, self.worst_case, extended)
+        self.n += 1
+
+    def result(self) -> dict[str, Any]:
+        if self.t0 is None:
+            return _window_result([], 0, 0, self.window_s, self.bitrate)
+        span = self.last + self.max_gap - self.t0
+        n_windows = int((span + self.tol) // self.window_s)
+        if n_windows:
+            per = [self.bits.get(k, 0) for k in range(n_windows)]
+            pcts = [100.0 * b / (self.bitrate * self.window_s) for b in per]
+            total = sum(per)
+        else:
+            total = sum(self.bits.values())
+            duration = span if span > 0 else self.window_s
+            pcts = [100.0 * total / (self.bitrate * duration)]
+        return _window_result(pcts, self.n, total, self.window_s, self.bitrate)
+
+
 def _default_end(timestamps_s: Sequence[float]) -> float:
     """Last timestamp plus the largest inter-frame gap (see :func:`bus_load_from_frames`)."""
     ts = sorted(timestamps_s)

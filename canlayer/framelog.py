@@ -16,7 +16,7 @@ from pathlib import Path
 
 import can
 
-from canlayer.busload import frame_bits
+from canlayer.busload import BusLoadMeter, frame_bits
 from canlayer.timebase import TICK_S
 
 BITRATE = 1_000_000
@@ -28,27 +28,39 @@ def _frame_time_s(dlc: int, extended: bool) -> float:
 
 
 class FrameLog:
-    def __init__(self, path: Path | None, channel: str, lockstep: bool) -> None:
+    """The log writer and the run's measured bus load (a :class:`BusLoadMeter`, constant
+    memory). ``known_ids``: the bus's own 11-bit ids; any other frame is *foreign*: logged as
+    received, counted in ``foreign``, but it neither occupies the modelled lockstep timeline
+    nor counts in the measured load (it is not part of the bench's schedule)."""
+
+    def __init__(self, path: Path | None, channel: str, lockstep: bool,
+                 known_ids: frozenset[int] | None = None) -> None:
         self.lockstep = lockstep
         self.channel = channel
+        self.known_ids = known_ids
         self._writer = can.CanutilsLogWriter(str(path), channel=channel) if path else None
         self._t_free_s = 0.0
         self.count = 0
-        self.timestamps: list[float] = []
-        self.dlcs: list[int] = []
+        self.foreign = 0
+        self.meter = BusLoadMeter()
 
     def _stamp(self, msg: can.Message, k: int, is_rx: bool) -> None:
+        own = self.known_ids is None or (
+            msg.arbitration_id in self.known_ids and not msg.is_extended_id)
         if self.lockstep:
             t = max(self._t_free_s, k * TICK_S)
-            self._t_free_s = t + _frame_time_s(msg.dlc, msg.is_extended_id)
+            if own:
+                self._t_free_s = t + _frame_time_s(msg.dlc, msg.is_extended_id)
         else:
             t = msg.timestamp if msg.timestamp else time.time()
         msg.timestamp = t
         msg.is_rx = is_rx
         msg.channel = self.channel
         self.count += 1
-        self.timestamps.append(t)
-        self.dlcs.append(msg.dlc)
+        if own:
+            self.meter.add(t, msg.dlc, msg.is_extended_id)
+        else:
+            self.foreign += 1
         if self._writer is not None:
             self._writer.on_message_received(msg)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import sys
 import threading
 import time
@@ -19,7 +20,6 @@ from pathlib import Path
 import can
 import numpy as np
 
-from canlayer.busload import bus_load_from_frames
 from canlayer.framelog import FrameLog
 from canlayer.timebase import TICK_S
 from firmware.node import make_ecu
@@ -71,7 +71,8 @@ def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: 
     if wdg.tripped_at is not None:  # a thread-mode ECU whose task returned after all
         return json.loads(path.read_text())
     report = {"ecu": ecu.report(), "loop": st.summary(), "error": st.error,
-              "interrupted": stop.is_set() and st.ticks < n and not ecu.stopped}
+              "interrupted": stop.is_set() and st.ticks < n and not ecu.stopped,
+              "peak_rss_mb": peak_rss_mb()}
     write_json(path, report)
     return report
 
@@ -84,18 +85,21 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
     rundir = Path(cfg.out)
     faults = cfg.parsed_faults(target)
     bench = target.plant.make_bench(spec, setpoints, cfg.seed)
-    node = PlantNode(target.plant, spec, bench, setpoints, faults, cfg.lockstep)
-    log = FrameLog(rundir / "frames.log", cfg.channel or "hil0", cfg.lockstep)
+    node = PlantNode(target.plant, spec, bench, setpoints, faults, cfg.lockstep,
+                     trace_dir=rundir / "trace.parts")
+    log = FrameLog(rundir / "frames.log", cfg.channel or "hil0", cfg.lockstep,
+                   frozenset(spec.by_id))
     if ready is not None:
         ready()
     try:
         st = run_plant(node, bus, log, cfg.lockstep, stop, start, progress, ecu_stop_tick(faults))
     finally:
         log.close()
-        np.savez(rundir / "trace.npz", **node.truncated_trace())
-    busload = bus_load_from_frames(log.timestamps, log.dlcs) if log.timestamps else None
+        node.trace.close(rundir / "trace.npz")
+    busload = log.meter.result() if log.meter.n else None
     report = {"plant": node.report(), "loop": st.summary(), "frames_logged": log.count,
-              "bus_load_measured": busload, "error": st.error,
+              "foreign_frames": log.foreign, "bus_load_measured": busload, "error": st.error,
+              "peak_rss_mb": peak_rss_mb(),
               "interrupted": stop.is_set() and st.ticks < node.n_ticks}
     write_json(rundir / PLANT_REPORT, report)
     return report
@@ -114,6 +118,11 @@ def progress_printer(prefix: str = "  ") -> Callable[[int, int], None]:
                   f"{now - t0:6.1f} s wall", file=sys.stderr, flush=True)
 
     return show
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory, MiB (Linux ru_maxrss is in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def write_json(path: Path, obj: object) -> None:

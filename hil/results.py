@@ -8,6 +8,7 @@ named by the DBC's value table of the ECU's ``EcuState`` signal.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +20,33 @@ from hil.config import RunConfig, RunError
 from hil.targets import Target
 
 
-def load_trace(rundir: Path) -> dict[str, np.ndarray]:
-    with np.load(rundir / "trace.npz") as z:
-        return {k: z[k] for k in z.files}
+class LazyTrace(Mapping[str, np.ndarray]):
+    """``trace.npz`` read one column at a time, when asked for: metrics and the plot of a long
+    run load the few columns they use, not the whole trace."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        with np.load(path) as z:
+            self._names = list(z.files)
+        self._cache: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key not in self._cache:
+            if key not in self._names:
+                raise KeyError(key)
+            with np.load(self.path) as z:
+                self._cache[key] = z[key]
+        return self._cache[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+
+def load_trace(rundir: Path) -> Mapping[str, np.ndarray]:
+    return LazyTrace(rundir / "trace.npz")
 
 
 def read_report(path: Path) -> dict:
@@ -90,6 +115,9 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "lockstep_lost_at_ms": ploop.get("lockstep_lost_at_tick"),
         "watchdog_tick": ecu.get("watchdog_tick"),
         "frames_logged": plant["frames_logged"],
+        "foreign_frames": plant.get("foreign_frames", 0),
+        "peak_rss_mb_ecu": ecu.get("peak_rss_mb"),
+        "peak_rss_mb_plant": plant.get("peak_rss_mb"),
         "simulated_s": sim_s,
         "target": target.name,
         "mode": cfg.mode,

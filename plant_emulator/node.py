@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import can
@@ -30,6 +31,7 @@ import numpy as np
 from canlayer.com import ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError
 from plant_emulator.faults import Fault, FaultPlan
+from plant_emulator.trace import TraceWriter
 
 BENCH_NODE = "BENCH"
 PLANT_RX_TIMEOUT_PERIODS = 10  # the ECU's command is stale after 10 of its cycles
@@ -44,7 +46,8 @@ class Bench(Protocol):
     def begin_tick(self, k: int) -> None: ...
     def tx_values(self, message: str) -> Sequence[int]: ...
     def on_rx(self, message: str, values: tuple[int, ...], k: int) -> None: ...
-    def integrate(self, k: int, command_timed_out: bool, row: dict[str, np.ndarray]) -> None: ...
+    def integrate(self, k: int, command_timed_out: bool, tr: dict[str, np.ndarray],
+                  i: int) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -70,7 +73,8 @@ def _corrupt_position(spec: BusSpec, message: str) -> tuple[int, int]:
 
 class PlantNode:
     def __init__(self, definition: PlantDefinition, spec: BusSpec, bench: Bench,
-                 setpoints: Sequence[float], faults: list[Fault], lockstep: bool) -> None:
+                 setpoints: Sequence[float], faults: list[Fault], lockstep: bool,
+                 trace_dir: Path | None = None) -> None:
         self.definition = definition
         self.bench = bench
         self.n_ticks = len(setpoints)
@@ -104,10 +108,8 @@ class PlantNode:
         self.command_fresh = False
         self.sent = 0
         self.received = 0
-        n = self.n_ticks
         columns = ("t_ms", "ecu_state", "act_fresh") + tuple(bench.trace_columns)
-        self.trace = {c: np.zeros(n, dtype=np.float64) for c in columns}
-        self.trace["t_ms"][:] = np.arange(n)
+        self.trace = TraceWriter(columns, trace_dir)
         self.ticks_done = 0
 
     # ------------------------------------------------------------------ transmit
@@ -175,16 +177,19 @@ class PlantNode:
     # ------------------------------------------------------------------ physics
     def integrate(self, k: int) -> None:
         self.rx.supervise(k)
-        tr = self.trace
-        tr["ecu_state"][k] = self.ecu_state
-        tr["act_fresh"][k] = 1.0 if self.command_fresh else 0.0
+        w = self.trace
+        tr, i = w.buf, w.i
+        tr["t_ms"][i] = k
+        tr["ecu_state"][i] = self.ecu_state
+        tr["act_fresh"][i] = 1.0 if self.command_fresh else 0.0
         self.command_fresh = False
-        self.bench.integrate(k, self._awaited_rx.timed_out, tr)
+        self.bench.integrate(k, self._awaited_rx.timed_out, tr, i)
+        w.commit()
         self.ticks_done = k + 1
 
     def truncated_trace(self) -> dict[str, np.ndarray]:
-        n = self.ticks_done
-        return {c: a[:n].copy() for c, a in self.trace.items()}
+        """The trace so far, whole (an in-memory trace: tests and tools)."""
+        return self.trace.arrays()
 
     def report(self) -> dict:
         act = self._awaited_rx.e2e_state

@@ -58,12 +58,30 @@ def _check_trace(trace: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     missing = [k for k in TRACE_KEYS if k not in trace]
     if missing:
         raise ValueError(f"trace is missing keys: {', '.join(missing)}")
-    arrays = {k: np.asarray(trace[k]) for k in TRACE_KEYS}
-    n = arrays["t_ms"].shape
-    bad = [k for k, a in arrays.items() if a.shape != n or a.ndim != 1]
-    if bad:
-        raise ValueError(f"trace arrays must be 1-D of equal length {n}; bad: {', '.join(bad)}")
+    n = np.asarray(trace["t_ms"]).shape
+    arrays = {}
+    for k in TRACE_KEYS:  # one column at a time, decimated: a long run's trace is never held
+        a = np.asarray(trace[k])
+        if a.shape != n or a.ndim != 1:
+            raise ValueError(f"trace arrays must be 1-D of equal length {n}; bad: {k}")
+        arrays[k] = decimate(a, k == "ecu_state")
     return arrays
+
+
+MAX_POINTS = 20_000  # per line: the figure is 1600 px wide
+
+
+def decimate(a: np.ndarray, states: bool = False) -> np.ndarray:
+    """At most ``MAX_POINTS`` samples: every ``step``-th sample, but the ECU state keeps the
+    worst (highest, LIMP) state of each block so that a short LIMP still shows."""
+    step = -(-len(a) // MAX_POINTS)
+    if step <= 1:
+        return a
+    if not states:
+        return a[::step].copy()
+    pad = (-len(a)) % step
+    blocks = np.concatenate((a, np.full(pad, a[-1]))).reshape(-1, step)
+    return blocks.max(axis=1)
 
 
 def plot_run(trace: Mapping[str, np.ndarray], out_png: Path, title: str,

@@ -92,26 +92,28 @@ class EtbBench:
             self.i_ff_q10, self.i_fric_q10 = values[self._i_ff], values[self._i_fric]
 
     # ------------------------------------------------------------------ physics
-    def integrate(self, k: int, command_timed_out: bool, tr: dict[str, np.ndarray]) -> None:
+    def integrate(self, k: int, command_timed_out: bool, tr: dict[str, np.ndarray],
+                  i: int) -> None:
+        """Trace row ``i`` of the current chunk is tick ``k``; then step the plant."""
         if command_timed_out:
             self.enable, self.duty_q15 = 0, 0
         duty = self.duty_q15 / Q15
         en = bool(self.enable)
         p = self.plant
         tps1, tps2, i_q10 = self._sensors
-        tr["setpoint_pct"][k] = self.setpoints[k]
-        tr["pos_pct"][k] = p.pos_pct
-        tr["vel_pct_s"][k] = p.vel_pct_s
-        tr["tps1_raw"][k] = tps1
-        tr["tps2_raw"][k] = tps2
-        tr["tps1_pct"][k] = tps_counts_to_pct(tps1, 1, p.params)
-        tr["tps2_pct"][k] = tps_counts_to_pct(tps2, 2, p.params)
-        tr["i_motor_a"][k] = p.i_a
-        tr["i_meas_a"][k] = i_q10 / Q10
-        tr["duty"][k] = duty if en else 0.0
-        tr["hbridge"][k] = 1.0 if en else 0.0
-        tr["ecu_ref_pct"][k] = self.ecu_ref_q8 / Q8
-        tr["i_ff_a"][k] = self.i_ff_q10 / Q10
-        tr["i_fric_a"][k] = self.i_fric_q10 / Q10
-        tr["stuck"][k] = 1.0 if p.stuck else 0.0
+        tr["setpoint_pct"][i] = self.setpoints[k]
+        tr["pos_pct"][i] = p.pos_pct
+        tr["vel_pct_s"][i] = p.vel_pct_s
+        tr["tps1_raw"][i] = tps1
+        tr["tps2_raw"][i] = tps2
+        tr["tps1_pct"][i] = tps_counts_to_pct(tps1, 1, p.params)
+        tr["tps2_pct"][i] = tps_counts_to_pct(tps2, 2, p.params)
+        tr["i_motor_a"][i] = p.i_a
+        tr["i_meas_a"][i] = i_q10 / Q10
+        tr["duty"][i] = duty if en else 0.0
+        tr["hbridge"][i] = 1.0 if en else 0.0
+        tr["ecu_ref_pct"][i] = self.ecu_ref_q8 / Q8
+        tr["i_ff_a"][i] = self.i_ff_q10 / Q10
+        tr["i_fric_a"][i] = self.i_fric_q10 / Q10
+        tr["stuck"][i] = 1.0 if p.stuck else 0.0
         p.step_tick(duty, en)

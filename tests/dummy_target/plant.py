@@ -14,7 +14,7 @@ class DummyBench:
     trace_columns = ("setpoint_mm", "pos_mm", "speed_mm_s")
 
     def __init__(self, spec: BusSpec, setpoints: np.ndarray, seed: int) -> None:
-        self.setpoints = np.asarray(setpoints, dtype=np.float64)
+        self.setpoints = setpoints
         self.x = float(np.random.default_rng(seed).uniform(-1.0, 1.0))
         self.u = 0.0
         self._sensor = spec["DUMMY_SENSOR"].layout
@@ -37,10 +37,10 @@ class DummyBench:
     def on_rx(self, message: str, values: tuple[int, ...], k: int) -> None:
         self.u = values[self._cmd.index("Speed")] / 256.0
 
-    def integrate(self, k: int, command_timed_out: bool, tr: dict) -> None:
+    def integrate(self, k: int, command_timed_out: bool, tr: dict, i: int) -> None:
         if command_timed_out:
             self.u = 0.0
-        tr["setpoint_mm"][k] = self.setpoints[k]
-        tr["pos_mm"][k] = self.x
-        tr["speed_mm_s"][k] = self.u
+        tr["setpoint_mm"][i] = self.setpoints[k]
+        tr["pos_mm"][i] = self.x
+        tr["speed_mm_s"][i] = self.u
         self.x += self.u * TICK_S
