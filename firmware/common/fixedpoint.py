@@ -147,7 +147,7 @@ def lerp_table(x: I64, x0: I64, dx_log2: int, table: tuple[int, ...]) -> I32:
     """
     if x <= x0:
         return table[0]
-    i = (x - x0) >> dx_log2
+    i: I64 = (x - x0) >> dx_log2  # x - x0 spans I64: an index beyond the table is fine
     if i >= len(table) - 1:
         return table[-1]
     frac = (x - x0) - (i << dx_log2)
