@@ -31,6 +31,7 @@ from collections.abc import Callable, Sequence
 
 from canlayer.codec import FrameLayout
 from canlayer.e2e import (
+    COUNTER_MASK,
     E2E_BAD_CRC,
     E2E_OK,
     E2eLayout,
@@ -186,7 +187,14 @@ class ComRx:
     def rejected_counter(self) -> int:
         n = 0
         for m in self.by_id.values():
-            n += m.e2e_state.n_repeated + m.e2e_state.n_skipped
+            n += m.e2e_state.n_repeated + m.e2e_state.n_wrong_sequence
+        return n
+
+    def rejected(self) -> int:
+        """Every E2E rejection of every received message (bad CRC, repeated, wrong sequence)."""
+        n = 0
+        for m in self.by_id.values():
+            n += m.e2e_state.rejected()
         return n
 
     def timeouts(self) -> int:
@@ -281,7 +289,7 @@ class ComTx:
         if e2e is not None:
             if counter < 0:
                 counter = m.counter
-                m.counter = (counter + 1) & e2e.counter_mask
+                m.counter = (counter + 1) & COUNTER_MASK
             protect(data, counter, e2e)
         m.sent = inc_u32(m.sent)
         return data

@@ -9,9 +9,10 @@ runtime objects the tick uses (:class:`~canlayer.codec.FrameLayout`,
 Conventions read from the DBC (each refused with one :class:`DbcError` line if violated):
 
 * ``GenMsgCycleTime`` (ms, message attribute): cyclic messages; a whole number of base ticks.
-* ``E2E_DataId`` (message attribute): the message is E2E-protected; its fields are the signals
-  whose ``E2E_Role`` attribute is ``Crc`` and ``Counter`` (typed, never found by position).
-  Data ids are unique on a bus.
+* ``E2E_DataId`` (message attribute, 16 bits): the message is E2E-protected (AUTOSAR profile
+  5, ``canlayer.e2e``); its fields are the signals whose ``E2E_Role`` attribute is ``Crc`` and
+  ``Counter`` (typed, never found by position), and they must be the profile-5 header: the CRC
+  unsigned at ``0|16``, the counter unsigned at ``16|8``. Data ids are unique on a bus.
 * ``HilTickEnd`` (message attribute, 1): the last frame its sender transmits in each tick; in
   lockstep the receiving side waits for it (the plant for the ECU's actuation, the ECU for the
   bench's sync). At most one per sender.
@@ -34,7 +35,7 @@ import cantools
 from cantools.database.can import Database, Message, Signal
 
 from canlayer.codec import FrameLayout, SignalField
-from canlayer.e2e import E2eLayout, protect
+from canlayer.e2e import DATA_ID_MAX, E2eLayout, protect
 from canlayer.timebase import TICK_US
 
 DBC_DIR_DEFAULT = Path(__file__).resolve().parents[1] / "dbc"
@@ -201,11 +202,15 @@ def _message_spec(db: Database, m: Message, source: str) -> MessageSpec:
             raise DbcError(f"{m.name}: has {DATA_ID_ATTR} but no signals typed {ROLE_ATTR} "
                            f"{ROLE_CRC} and {ROLE_COUNTER}")
         crc, ctr = fields[crc_index], fields[counter_index]
-        if (crc.shift, crc.bits) != (0, 8) or (ctr.shift, ctr.bits) != (8, 4):
+        if ((crc.shift, crc.bits, crc.signed) != (0, 16, False)
+                or (ctr.shift, ctr.bits, ctr.signed) != (16, 8, False)):
             raise DbcError(f"{m.name}: E2E layout (CRC {crc.bits} bits at {crc.shift}, counter "
-                           f"{ctr.bits} bits at {ctr.shift}) is not implemented: use an 8-bit "
-                           "CRC at bit 0 and a 4-bit counter at bit 8")
-        e2e = E2eLayout(data_id, crc_bits=8, counter_byte=1, counter_mask=0x0F)
+                           f"{ctr.bits} bits at {ctr.shift}) is not implemented: use E2E "
+                           "profile 5's header, an unsigned 16-bit CRC at bit 0 and an unsigned "
+                           "8-bit counter at bit 16")
+        if not 0 < data_id <= DATA_ID_MAX:
+            raise DbcError(f"{m.name}: {DATA_ID_ATTR} {data_id} does not fit 16 bits")
+        e2e = E2eLayout(data_id)
     elif roles:
         raise DbcError(f"{m.name}: signals typed {ROLE_ATTR} but no {DATA_ID_ATTR}")
     cycle = m.cycle_time or None

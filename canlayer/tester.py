@@ -16,6 +16,7 @@ from collections.abc import Callable
 import can
 
 from canlayer.dbc import BusSpec, DbcError
+from canlayer.e2e import COUNTER_MASK
 
 
 class BusTester:
@@ -37,7 +38,7 @@ class BusTester:
                 raise DbcError(str(exc.args[0])) from None
         if m.e2e is not None and counter is None:
             counter = self.counters.get(message, 0)
-            self.counters[message] = (counter + 1) & m.e2e.counter_mask
+            self.counters[message] = (counter + 1) & COUNTER_MASK
         data = m.encode(values, counter)
         if corrupt:
             data[0] ^= 0x5A

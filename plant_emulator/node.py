@@ -29,6 +29,7 @@ import numpy as np
 
 from canlayer.com import ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError
+from canlayer.e2e import COUNTER_MASK
 from plant_emulator.faults import Fault, FaultPlan
 
 BENCH_NODE = "BENCH"
@@ -114,7 +115,7 @@ class PlantNode:
     def _frame(self, m: TxMessage, k: int) -> bytearray | None:
         """The data of message ``m`` in tick ``k``, with the fault plan applied (None: not sent)."""
         if m is self._sync:
-            return self.tx.encode(m, (0, 0, k & 0xFFFF))
+            return self.tx.encode(m, [0] * len(m.layout.names))  # header only: counter, CRC
         plan = self.plan
         if plan.silent:
             return None
@@ -126,7 +127,7 @@ class PlantNode:
         if plan.repeat_left > 0:
             plan.repeat_left -= 1
             assert m.e2e is not None
-            return self.tx.encode(m, values, counter=(m.counter - 1) & m.e2e.counter_mask)
+            return self.tx.encode(m, values, counter=(m.counter - 1) & COUNTER_MASK)
         data = self.tx.encode(m, values)
         if plan.crc_left > 0:
             plan.crc_left -= 1
@@ -193,7 +194,7 @@ class PlantNode:
             "frames_sent": self.sent,
             "frames_received": self.received,
             "command_rejected_crc": act.n_bad_crc,
-            "command_rejected_counter": act.n_repeated + act.n_skipped,
+            "command_rejected_counter": act.n_repeated + act.n_wrong_sequence,
             "rx_rejected_crc": self.rx.rejected_crc(),
             "rx_rejected_counter": self.rx.rejected_counter(),
             "rx_filtered": self.rx.filtered(),

@@ -74,6 +74,8 @@ DTC_INFO: dict[int, tuple[str, str, str]] = {
 # 14 V, like rusEFI without a battery reading; it still keeps the ECU from engaging.
 LIMP_DTC_MASK = 0xFFFF & ~(1 << DTC_AUX_TIMEOUT)
 
+RX_REJECTED_MAX = 0xFFFF  # ETB_DIAG.RejectedFrames is 16 bits, RxTimeouts 8 bits: saturate
+RX_TIMEOUTS_MAX = 0xFF
 VBAT_DEFAULT_Q8 = 14 * 256  # used until the first PLANT_AUX frame (rusEFI's nominal 14 V)
 DEMAND_MAX_Q8 = 100 * 256  # 100 % of travel
 
@@ -190,16 +192,16 @@ class EtbApp:
         return self.dtc.mask
 
     @property
-    def n_rx_bad_crc(self) -> int:
-        return self.com.rejected_crc()
+    def n_rx_rejected(self) -> U16:
+        """E2E rejections of every received message, saturated to the signal's 16 bits."""
+        n: I64 = self.com.rejected()
+        return n if n < RX_REJECTED_MAX else RX_REJECTED_MAX
 
     @property
-    def n_rx_bad_counter(self) -> int:
-        return self.com.rejected_counter()
-
-    @property
-    def n_rx_timeouts(self) -> int:
-        return self.com.timeouts()
+    def n_rx_timeouts(self) -> U8:
+        """Receive timeouts of every received message, saturated to the signal's 8 bits."""
+        n: I64 = self.com.timeouts()
+        return n if n < RX_TIMEOUTS_MAX else RX_TIMEOUTS_MAX
 
     # ------------------------------------------------------------------ pieces
     def _supervise_rx(self, tick: int) -> bool:

@@ -30,11 +30,9 @@ SIGNAL_MAP: dict[tuple[str, str], FwSignal] = {
     ("ETB_STATUS", "EcuState"): FwSignal("ecu_state"),
     ("ETB_STATUS", "PositionPct"): FwSignal("pos_pct_q8", 8),
     ("ETB_STATUS", "SetpointPct"): FwSignal("ref_pct_q8", 8),
-    ("ETB_STATUS", "DutyCmd"): FwSignal("duty_q15", 15),
     ("ETB_CONTROL", "CurrentFeedFwd"): FwSignal("i_ff_a_q10", 10),
     ("ETB_CONTROL", "CurrentFriction"): FwSignal("i_fric_a_q10", 10),
-    ("ETB_CONTROL", "DtcMask"): FwSignal("dtc_mask"),
-    ("ETB_DIAG", "RejectedCrc"): FwSignal("n_rx_bad_crc"),
-    ("ETB_DIAG", "RejectedCounter"): FwSignal("n_rx_bad_counter"),
+    ("ETB_DIAG", "DtcMask"): FwSignal("dtc_mask"),
+    ("ETB_DIAG", "RejectedFrames"): FwSignal("n_rx_rejected"),
     ("ETB_DIAG", "RxTimeouts"): FwSignal("n_rx_timeouts"),
 }

@@ -9,7 +9,7 @@ import pytest
 from ecubench import EcuBench
 
 import firmware.etb.app as etb_app
-from canlayer.e2e import E2E_OK, E2ERxState, e2e_check
+from canlayer.e2e import COUNTER_MASK, E2E_OK, E2ERxState, e2e_check
 from firmware.common.states import STATE_INIT, STATE_LIMP, STATE_RUN
 from firmware.etb.app import (
     DTC_INTERNAL,
@@ -140,7 +140,7 @@ def test_bad_crc_and_repeated_counter_are_rejected_before_the_control_code() -> 
         b.step(30.0)
         poss.append(b.app.pos_pct_q8)
     # replay: valid CRC but the counter of the last accepted frame
-    b.sensors(absurd, counter=(b.bus.counters["ETB_SENSORS"] - 1) & 0x0F)
+    b.sensors(absurd, counter=(b.bus.counters["ETB_SENSORS"] - 1) & COUNTER_MASK)
     b.demand(30.0)
     b.node.tick()
     poss.append(b.app.pos_pct_q8)
@@ -158,7 +158,7 @@ def test_bad_crc_and_repeated_counter_are_rejected_before_the_control_code() -> 
     diag = [m for m in out if m.arbitration_id == b.spec["ETB_DIAG"].frame_id]
     assert len(diag) == 1
     d = b.bus.decode(diag[0])
-    assert (d["RejectedCrc"], d["RejectedCounter"], d["RxTimeouts"]) == (1, 1, 0)
+    assert (d["RejectedFrames"], d["RxTimeouts"], d["DtcMask"]) == (2, 0, 0)
 
 
 def test_limp_latches_when_valid_frames_return() -> None:
@@ -194,7 +194,7 @@ def test_tx_schedule_status_10ms_diag_100ms_actuation_last() -> None:
             st_ = b.bus.decode(out[0])
             assert st_["EcuState"] == b.app.ecu_state
             assert st_["PositionPct"] == b.app.pos_pct_q8
-            assert st_["DutyCmd"] == b.app.duty_q15
+            assert st_["SetpointPct"] == b.app.ref_pct_q8
             states.add(st_["EcuState"])
     assert states == {STATE_INIT, STATE_RUN}
 
@@ -266,3 +266,16 @@ def test_a_value_out_of_range_anywhere_reaches_the_safe_state_never_an_exception
         pass
     assert ctrl["CurrentFeedFwd"] == 32767
     assert b.node.tx["ETB_CONTROL"].binding.saturations >= 1
+
+
+# =========================================================================== diagnostics
+def test_etb_diag_counts_saturate_at_their_signal_widths() -> None:
+    b = EcuBench()
+    st_ = b.app._sensors.e2e_state
+    st_.n_bad_crc = st_.n_repeated = 40000
+    b.app._aux.timeouts = 300
+    assert (b.app.n_rx_rejected, b.app.n_rx_timeouts) == (0xFFFF, 0xFF)
+    out = b.step(30.0)  # tick 0 sends ETB_DIAG
+    d = b.bus.find(out, "ETB_DIAG")
+    assert d is not None and (d["RejectedFrames"], d["RxTimeouts"]) == (0xFFFF, 0xFF)
+    assert b.node.tx["ETB_DIAG"].binding.saturations == 0  # saturated by the app, not COM

@@ -1,5 +1,5 @@
 """canlayer.codec: the fast raw codec must agree bit for bit with cantools on every message of the
-bench's DBCs, and protected frames must pass cantools' own E2E check."""
+bench's DBCs, and protected frames must pass cantools' own E2E (profile 5) check."""
 
 from __future__ import annotations
 
@@ -8,14 +8,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import crccheck  # cantools' own CRC library (a dependency of cantools)
 import pytest
-from cantools.autosar.end_to_end import check_profile2_crc
+from cantools.autosar.end_to_end import check_profile5_crc
 from ecubench import etb_spec
 from hypothesis import given
 from hypothesis import strategies as st
 
 from canlayer.dbc import MessageSpec
-from canlayer.e2e import E2E_OK, E2ERxState, e2e_check
+from canlayer.e2e import COUNTER_MASK, E2E_OK, E2ERxState, e2e_check
 
 REPO = Path(__file__).resolve().parents[2]
 SPEC = etb_spec()
@@ -111,10 +112,17 @@ def test_decode_arbitrary_bytes_matches_cantools(name: str, data: st.DataObject)
 def test_protected_frames_pass_cantools_e2e_check(name: str, data: st.DataObject) -> None:
     m = SPEC[name]
     values = list(data.draw(_values(FRAMES[name], FRAMES[name].raw_ranges)))
-    counter = data.draw(st.integers(0, 15))
+    counter = data.draw(st.integers(0, COUNTER_MASK))
     frame = m.encode(values, counter)
     assert m.e2e is not None
-    assert check_profile2_crc(bytes(frame), m.e2e.data_id)
+    if m.length >= 4:
+        assert check_profile5_crc(bytes(frame), m.e2e.data_id) is True
+    else:
+        # cantools refuses payloads under 4 bytes (returns None); BENCH_SYNC is the 3-byte
+        # header alone, so check it with cantools' computation on its own CRC library.
+        assert m.name == "BENCH_SYNC"
+        assert check_profile5_crc(bytes(frame), m.e2e.data_id) is None
+        assert frame[0] | frame[1] << 8 == _cantools_profile5_crc(bytes(frame), m.e2e.data_id)
     assert e2e_check(E2ERxState(), frame, m.e2e) == E2E_OK
     decoded = m.layout.unpack(frame)
     assert decoded[m.counter_index] == counter
@@ -123,12 +131,29 @@ def test_protected_frames_pass_cantools_e2e_check(name: str, data: st.DataObject
             assert decoded[i] == v
 
 
+def _cantools_profile5_crc(payload: bytes, data_id: int) -> int:
+    """``cantools.autosar.end_to_end.compute_profile5_crc`` without its 4-byte minimum."""
+    crc = crccheck.crc.Crc16Autosar().calc(payload[2:], initvalue=0xFFFF)
+    crc = crccheck.crc.Crc16Autosar().calc(bytearray([data_id & 0xFF]), initvalue=crc)
+    return int(crccheck.crc.Crc16Autosar().calc(bytearray([(data_id >> 8) & 0xFF]),
+                                                initvalue=crc))
+
+
+def test_every_protected_message_has_the_profile5_header() -> None:
+    for m in SPEC:
+        assert m.e2e is not None, m.name
+        crc, ctr = m.layout.fields[m.crc_index], m.layout.fields[m.counter_index]
+        assert (crc.shift, crc.bits, ctr.shift, ctr.bits) == (0, 16, 16, 8), m.name
+        assert 3 <= m.length <= 8
+
+
 def test_encode_protected_ignores_crc_and_counter_slots() -> None:
     m = SPEC["ETB_ACTUATION"]
     a = m.encode((0, 0, 1, -16384), 7)
-    b = m.encode((0xAB, 0xF, 1, -16384), 7)
+    b = m.encode((0xABCD, 0xF0, 1, -16384), 7)
     assert a == b
-    assert a[1] == 0x17  # HBridgeEnable in bit 12, counter in the low nibble
+    assert a[2] == 7  # the counter owns byte 2
+    assert (a[3], a[4], a[5]) == (0x01, 0x00, 0xC0)  # HBridgeEnable at bit 24, Duty at 32..47
 
 
 def test_out_of_width_value_refused() -> None:
@@ -140,9 +165,9 @@ def test_out_of_width_value_refused() -> None:
     with pytest.raises(ValueError, match="expected 5 values"):
         codec.encode_raw((0, 0, 0))
     with pytest.raises(ValueError):
-        codec.decode_raw(b"\x00" * 6)
+        codec.decode_raw(b"\x00" * 7)
     with pytest.raises(ValueError):
-        SPEC["ETB_SENSORS"].encode((0, 0, 0, 0, 0), 16)
+        SPEC["ETB_SENSORS"].encode((0, 0, 0, 0, 0), COUNTER_MASK + 1)
 
 
 def test_cantools_cli_decodes_our_frame() -> None:
@@ -165,4 +190,4 @@ def test_cantools_cli_decodes_our_frame() -> None:
     assert float(got["Tps1Raw"]) == 1000
     assert float(got["Tps2Raw"]) == 3095
     assert float(got["MotorCurrent"]) == -0.5
-    assert int(got["SensorsCrc"]) == frame[0]
+    assert int(got["SensorsCrc"]) == frame[0] | frame[1] << 8  # little-endian

@@ -18,7 +18,7 @@ BS_:
 BU_: A B
 '''
 DEFS = '''BA_DEF_ BO_ "GenMsgCycleTime" INT 0 65535;
-BA_DEF_ BO_ "E2E_DataId" INT 0 255;
+BA_DEF_ BO_ "E2E_DataId" INT 0 65535;
 BA_DEF_ BO_ "HilTickEnd" INT 0 1;
 BA_DEF_ SG_ "E2E_Role" ENUM "None","Crc","Counter";
 BA_DEF_DEF_ "GenMsgCycleTime" 0;
@@ -29,10 +29,11 @@ BA_DEF_DEF_ "E2E_Role" "None";
 
 
 def protected(fid: int, name: str, data_id: int, cycle: int = 1, tick_end: int = 0,
-              crc: str = "0|8", ctr: str = "8|4") -> tuple[str, str]:
-    body = (f'BO_ {fid} {name}: 4 A\n SG_ {name}Crc : {crc}@1+ (1,0) [0|255] "" B\n'
-            f' SG_ {name}Ctr : {ctr}@1+ (1,0) [0|15] "" B\n'
-            f' SG_ {name}Val : 16|16@1+ (0.00390625,0) [0|100] "" B\n\n')
+              crc: str = "0|16", ctr: str = "16|8") -> tuple[str, str]:
+    """One E2E-protected message: the profile-5 header (CRC 0|16, counter 16|8) and a value."""
+    body = (f'BO_ {fid} {name}: 5 A\n SG_ {name}Crc : {crc}@1+ (1,0) [0|65535] "" B\n'
+            f' SG_ {name}Ctr : {ctr}@1+ (1,0) [0|255] "" B\n'
+            f' SG_ {name}Val : 24|16@1+ (0.00390625,0) [0|100] "" B\n\n')
     attrs = (f'BA_ "GenMsgCycleTime" BO_ {fid} {cycle};\nBA_ "E2E_DataId" BO_ {fid} {data_id};\n'
              f'BA_ "HilTickEnd" BO_ {fid} {tick_end};\n'
              f'BA_ "E2E_Role" SG_ {fid} {name}Crc 1;\nBA_ "E2E_Role" SG_ {fid} {name}Ctr 2;\n')
@@ -73,7 +74,10 @@ def test_clashes_across_the_bus_are_refused(tmp_path: Path, files, needle: str) 
 
 
 @pytest.mark.parametrize(("kw", "needle"), [
+    ({"crc": "0|8", "ctr": "8|4"}, "E2E layout .* use E2E profile 5's header"),  # profile 2's
     ({"crc": "0|8", "ctr": "12|4"}, "E2E layout"),
+    ({"crc": "0|16", "ctr": "16|4"}, "E2E layout"),
+    ({"crc": "8|16", "ctr": "0|8"}, "E2E layout"),
     ({"tick_end": 1, "extra": "two"}, "more than one HilTickEnd"),
 ])
 def test_unsupported_e2e_layouts_and_two_tick_ends(tmp_path: Path, kw: dict, needle: str) -> None:
@@ -83,6 +87,15 @@ def test_unsupported_e2e_layouts_and_two_tick_ends(tmp_path: Path, kw: dict, nee
         msgs.append(protected(0x101, "M2", 2, tick_end=1))
     with pytest.raises(DbcError, match=needle):
         BusSpec([write(tmp_path, "a.dbc", *msgs)])
+
+
+def test_data_ids_are_16_bit(tmp_path: Path) -> None:
+    spec = BusSpec([write(tmp_path, "a.dbc", protected(0x100, "M1", 0x1234))])
+    assert spec["M1"].e2e.data_id == 0x1234  # type: ignore[union-attr]
+    wide = write(tmp_path, "b.dbc", protected(0x100, "M1", 70000))
+    wide.write_text(wide.read_text().replace("INT 0 65535", "INT 0 100000"))
+    with pytest.raises(DbcError, match="E2E_DataId 70000 does not fit 16 bits"):
+        BusSpec([wide])
 
 
 def test_data_id_without_typed_fields_and_typed_fields_without_data_id(tmp_path: Path) -> None:
@@ -103,7 +116,7 @@ def test_cycle_times_scales_and_formats(tmp_path: Path) -> None:
         BusSpec([write(tmp_path, "b.dbc", (body.replace("BO_ 256", "BO_ 2147483904"),
                                             attrs.replace(" 256 ", " 2147483904 ")))])
     with pytest.raises(DbcError, match="big-endian"):
-        BusSpec([write(tmp_path, "c.dbc", (body.replace("16|16@1+", "23|16@0+"), attrs))])
+        BusSpec([write(tmp_path, "c.dbc", (body.replace("24|16@1+", "31|16@0+"), attrs))])
 
 
 def test_missing_unparsable_oversized_and_non_regular_files(tmp_path: Path) -> None:
