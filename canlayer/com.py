@@ -13,6 +13,31 @@ Receive (:class:`ComRx`), as an ECU's CAN controller and COM stack do it:
 3. ``supervise(tick)``: a cyclic message whose last accepted frame is ``timeout_ticks`` or more
    old is timed out (its values are stale); its E2E state is reset so that the sender can resume
    with any counter.
+4. The error bucket of each protected message (the leaky-bucket idea of opendbc/panda's
+   counter checks, in the role of the AUTOSAR E2E state machine ``E2E_SM``): every frame that
+   the E2E check rejects adds ``E2E_ERR_INC`` to ``err_bucket``, every accepted frame takes
+   ``E2E_ERR_DEC`` off (floor 0, ceiling ``E2E_ERR_LIMIT``). When the bucket reaches
+   ``E2E_ERR_LIMIT`` the message is ``invalid`` (a flag the application reads, like
+   ``timed_out``; counted in ``invalidations``) until the bucket has drained back to 0. A
+   single rejection says little (a bit error, one lost frame); a stream that keeps being
+   rejected is a sick sender or an attacker, even if every second frame gets through and the
+   timeout never fires.
+
+   With ``INC = 3``, ``DEC = 1``, ``LIMIT = 30``, for a 1 ms message:
+
+   * an isolated rejection, or a burst of up to 9 consecutive ones from an empty bucket (27),
+     never makes it invalid. A burst of n <= ``LOST_CAP`` (6) corrupted frames costs n
+     rejections, a longer one n + 1 (``canlayer.e2e``), so CRC bursts of up to 8 frames and
+     counter bursts of up to 9 pass; the bench's fault tests use bursts of 6 (18);
+   * every second frame rejected (50 %): the bucket gains 2 per pair of frames, ``2n + 1``
+     after the n-th rejection, so it is full at the 15th rejection, the 29th frame of the
+     pattern: invalid 28 ms after the first rejected frame;
+   * every frame rejected: invalid at the 10th rejection, 9 ms after the first one (the 10 ms
+     receive timeout fires in the same tick if no frame at all is accepted);
+   * a sustained rate above DEC / (INC + DEC) = 25 % fills the bucket eventually; at or below
+     it, it drains;
+   * once invalid, the message needs at least ``LIMIT / DEC = 30`` accepted frames with no
+     further rejection (30 ms of a clean 1 ms stream) to be valid again.
 
 Transmit (:class:`ComTx`): the messages a node sends, in tick order (DBC order, the tick-end frame
 last), each due when ``tick % cycle_ticks == 0``. A message's values come from its *binding*, a
@@ -40,9 +65,12 @@ from canlayer.e2e import (
     e2e_reset,
     protect,
 )
-from canlayer.intwidth import I32, I64, U32, U32_MAX
+from canlayer.intwidth import I32, I64, U8, U32, U32_MAX
 
 RX_FIFO_DEPTH = 64  # frames; a deeper backlog than this means the tick is starved anyway
+E2E_ERR_INC = 3  # error bucket: added per E2E-rejected frame (see module docstring, 4.)
+E2E_ERR_DEC = 1  # taken off per accepted frame
+E2E_ERR_LIMIT = 30  # a full bucket makes the message invalid until it has drained to 0
 
 
 def inc_u32(n: U32) -> U32:
@@ -58,7 +86,8 @@ class RxMessage:
     """
 
     __slots__ = ("layout", "e2e", "e2e_state", "timeout_ticks", "slots", "values",
-                 "last_ok_tick", "timed_out", "timeouts", "fresh", "n_unprotected")
+                 "last_ok_tick", "timed_out", "timeouts", "fresh", "n_unprotected",
+                 "err_bucket", "invalid", "invalidations")
 
     timeout_ticks: I32
     last_ok_tick: I32
@@ -66,6 +95,9 @@ class RxMessage:
     timeouts: U32
     fresh: bool
     n_unprotected: U32
+    err_bucket: U8
+    invalid: bool
+    invalidations: U32
 
     def __init__(self, layout: FrameLayout, e2e: E2eLayout | None, timeout_ticks: int,
                  slots: dict[str, int] | None = None) -> None:
@@ -80,6 +112,9 @@ class RxMessage:
         self.timeouts = 0
         self.fresh = False  # an accepted frame arrived in this tick
         self.n_unprotected = 0
+        self.err_bucket = 0  # E2E error bucket, 0 .. E2E_ERR_LIMIT
+        self.invalid = False  # the bucket filled up and has not drained yet
+        self.invalidations = 0  # times the message became invalid
 
     def slot(self, var: str) -> int:
         """Position of the firmware variable ``var`` in ``values`` (offline lookup)."""
@@ -141,10 +176,13 @@ class ComRx:
 
     def _check(self, m: RxMessage, data: bytes, tick: int) -> bool:
         e2e = m.e2e
-        if e2e is not None and e2e_check(m.e2e_state, data, e2e) != E2E_OK:
-            return False
         if e2e is None:
             m.n_unprotected = inc_u32(m.n_unprotected)
+        elif e2e_check(m.e2e_state, data, e2e) != E2E_OK:
+            e2e_error(m)
+            return False
+        else:
+            e2e_good(m)
         m.values = m.layout.unpack(data)
         m.last_ok_tick = tick
         m.timed_out = False
@@ -197,6 +235,12 @@ class ComRx:
             n += m.e2e_state.rejected()
         return n
 
+    def invalidations(self) -> int:
+        n = 0
+        for m in self.by_id.values():
+            n += m.invalidations
+        return n
+
     def timeouts(self) -> int:
         n = 0
         for m in self.by_id.values():
@@ -205,6 +249,26 @@ class ComRx:
 
     def filtered(self) -> int:
         return self.filtered_id + self.filtered_format + self.filtered_length
+
+
+def e2e_error(m: RxMessage) -> None:
+    """One E2E-rejected frame of ``m``: fill its error bucket; full means invalid."""
+    level: I32 = m.err_bucket + E2E_ERR_INC
+    if level >= E2E_ERR_LIMIT:
+        level = E2E_ERR_LIMIT
+        if not m.invalid:
+            m.invalid = True
+            m.invalidations = inc_u32(m.invalidations)
+    m.err_bucket = level
+
+
+def e2e_good(m: RxMessage) -> None:
+    """One accepted frame of ``m``: drain its error bucket; empty means valid again."""
+    level: I32 = m.err_bucket - E2E_ERR_DEC
+    if level <= 0:
+        level = 0
+        m.invalid = False
+    m.err_bucket = level
 
 
 Binding = Callable[[], Sequence[int]]
@@ -308,6 +372,6 @@ class ComTx:
 
 
 __all__ = [
-    "AttrBinding", "Binding", "ComRx", "ComTx", "E2E_BAD_CRC", "RX_FIFO_DEPTH", "RxMessage",
-    "TxMessage",
+    "AttrBinding", "Binding", "ComRx", "ComTx", "E2E_BAD_CRC", "E2E_ERR_DEC", "E2E_ERR_INC",
+    "E2E_ERR_LIMIT", "RX_FIFO_DEPTH", "RxMessage", "TxMessage", "e2e_error", "e2e_good",
 ]

@@ -180,6 +180,7 @@ class EcuNode:
             "dtcs": dtcs,
             "rejected_crc": rx.rejected_crc(),
             "rejected_counter": rx.rejected_counter(),
+            "rx_invalidations": rx.invalidations(),
             "rx_timeouts": rx.timeouts(),
             "rx_fifo_overruns": rx.fifo_overruns,
             "rx_filtered_id": rx.filtered_id,

@@ -4,7 +4,9 @@ Base task (1 ms), in this order (rusEFI's closed-loop pipeline: setpoint -> obse
 open loop -> closed loop -> output, each step able to say "no valid value", which leads to the
 safe output):
 
-1. COM receive: E2E-checked frames into their messages' values, timeouts.
+1. COM receive: E2E-checked frames into their messages' values, timeouts; a message whose
+   frames keep being rejected is *invalid* (COM's error bucket): for the sensors or the demand
+   that is a DTC and LIMP, as a timeout is; for the battery frame a DTC and the nominal value.
 2. Sensors: both TPS to position, range and plausibility checks.
 3. State machine INIT -> RUN -> LIMP (LIMP latches until reset: H-bridge off, duty 0, the
    return spring takes the plate to limp-home).
@@ -53,6 +55,11 @@ DTC_DEMAND_TIMEOUT = 4
 DTC_AUX_TIMEOUT = 5
 DTC_WATCHDOG = 6
 DTC_INTERNAL = 7
+DTC_SENSOR_E2E = 8
+DTC_DEMAND_E2E = 9
+DTC_AUX_E2E = 10
+_E2E_REASON = ("frames keep failing the E2E check (bad CRC, repeated or out-of-sequence "
+               "counter): the error bucket reached E2E_ERR_LIMIT")
 DTC_INFO: dict[int, tuple[str, str, str]] = {
     DTC_TPS1_RANGE: ("TPS1_RANGE", "TPS1 count outside the valid band (short or open)", "count"),
     DTC_TPS2_RANGE: ("TPS2_RANGE", "TPS2 count outside the valid band (short or open)", "count"),
@@ -68,11 +75,18 @@ DTC_INFO: dict[int, tuple[str, str, str]] = {
     DTC_AUX_TIMEOUT: ("AUX_TIMEOUT", "no valid PLANT_AUX frame for rx_timeout_periods", "ms"),
     DTC_WATCHDOG: ("WATCHDOG", "base task did not complete (software watchdog)", "-"),
     DTC_INTERNAL: ("INTERNAL_ERROR", "a task raised; safe state forced", "-"),
+    DTC_SENSOR_E2E: ("SENSOR_E2E", f"ETB_SENSORS {_E2E_REASON}",
+                     "frames rejected (ETB_SENSORS, since start)"),
+    DTC_DEMAND_E2E: ("DEMAND_E2E", f"THROTTLE_DEMAND {_E2E_REASON}",
+                     "frames rejected (THROTTLE_DEMAND, since start)"),
+    DTC_AUX_E2E: ("AUX_E2E", f"PLANT_AUX {_E2E_REASON}",
+                  "frames rejected (PLANT_AUX, since start)"),
 }
 
-# DTCs that force LIMP. A stale battery voltage (AUX_TIMEOUT) only falls back to the nominal
-# 14 V, like rusEFI without a battery reading; it still keeps the ECU from engaging.
-LIMP_DTC_MASK = 0xFFFF & ~(1 << DTC_AUX_TIMEOUT)
+# DTCs that force LIMP. A stale or invalid battery voltage (AUX_TIMEOUT, AUX_E2E) only falls
+# back to the nominal 14 V, like rusEFI without a battery reading; it still keeps the ECU from
+# engaging.
+LIMP_DTC_MASK = 0xFFFF & ~(1 << DTC_AUX_TIMEOUT) & ~(1 << DTC_AUX_E2E)
 
 RX_REJECTED_MAX = 0xFFFF  # ETB_DIAG.RejectedFrames is 16 bits, RxTimeouts 8 bits: saturate
 RX_TIMEOUTS_MAX = 0xFF
@@ -173,7 +187,7 @@ class EtbApp:
     def task_10ms(self, tick: int) -> None:
         # Battery voltage is a 10 ms measurement; a stale one falls back to nominal.
         aux = self._aux
-        if aux.values is not None and not aux.timed_out:
+        if aux.values is not None and not aux.timed_out and not aux.invalid:
             self.vbat_v_q8 = aux.values[self._i_vbat]
         else:
             self.vbat_v_q8 = VBAT_DEFAULT_Q8
@@ -205,15 +219,23 @@ class EtbApp:
 
     # ------------------------------------------------------------------ pieces
     def _supervise_rx(self, tick: int) -> bool:
+        """Timeouts and E2E validity (COM's error bucket) of the received messages; False when
+        the sensors or the demand cannot be used."""
         ok = True
-        for box, bit in ((self._sensors, DTC_SENSOR_TIMEOUT),
-                         (self._demand, DTC_DEMAND_TIMEOUT)):
+        for box, bit, e2e_bit in ((self._sensors, DTC_SENSOR_TIMEOUT, DTC_SENSOR_E2E),
+                                  (self._demand, DTC_DEMAND_TIMEOUT, DTC_DEMAND_E2E)):
             if box.timed_out:
                 ok = False
                 if box.last_ok_tick >= 0:  # a timeout, not the start-up wait for a first frame
                     self.dtc.set(bit, tick, tick - box.last_ok_tick)
-        if self._aux.timed_out and self._aux.last_ok_tick >= 0:
-            self.dtc.set(DTC_AUX_TIMEOUT, tick, tick - self._aux.last_ok_tick)
+            if box.invalid:
+                ok = False
+                self.dtc.set(e2e_bit, tick, box.e2e_state.rejected())
+        aux = self._aux
+        if aux.timed_out and aux.last_ok_tick >= 0:
+            self.dtc.set(DTC_AUX_TIMEOUT, tick, tick - aux.last_ok_tick)
+        if aux.invalid:
+            self.dtc.set(DTC_AUX_E2E, tick, aux.e2e_state.rejected())
         return ok
 
     def _read_sensors(self, tick: int) -> bool:

@@ -6,13 +6,16 @@ from __future__ import annotations
 
 import can
 import pytest
-from ecubench import EcuBench
+from ecubench import VBAT_13V5_Q8, EcuBench
 
 import firmware.etb.app as etb_app
 from canlayer.e2e import COUNTER_MASK, E2E_OK, E2ERxState, e2e_check
 from firmware.common.states import STATE_INIT, STATE_LIMP, STATE_RUN
 from firmware.etb.app import (
+    DTC_AUX_E2E,
+    DTC_DEMAND_E2E,
     DTC_INTERNAL,
+    DTC_SENSOR_E2E,
     DTC_SENSOR_TIMEOUT,
     DTC_TPS1_RANGE,
     DTC_TPS2_RANGE,
@@ -159,6 +162,7 @@ def test_bad_crc_and_repeated_counter_are_rejected_before_the_control_code() -> 
     assert len(diag) == 1
     d = b.bus.decode(diag[0])
     assert (d["RejectedFrames"], d["RxTimeouts"], d["DtcMask"]) == (2, 0, 0)
+    assert not b.app._sensors.invalid and b.app._sensors.err_bucket == 0  # drained again
 
 
 def test_limp_latches_when_valid_frames_return() -> None:
@@ -268,7 +272,101 @@ def test_a_value_out_of_range_anywhere_reaches_the_safe_state_never_an_exception
     assert b.node.tx["ETB_CONTROL"].binding.saturations >= 1
 
 
-# =========================================================================== diagnostics
+# =========================================================================== E2E validity
+def _repeat(b: EcuBench, message: str) -> int:
+    """The counter of the last frame of ``message`` again (a repeat of it)."""
+    return (b.bus.counters[message] - 1) & COUNTER_MASK
+
+
+def test_every_second_sensor_frame_repeated_gives_sensor_e2e_and_limp_in_28_ms() -> None:
+    """The campaign's stream: every second ETB_SENSORS frame repeats the counter. Every other
+    frame is good, so the sensor never times out; COM's error bucket makes the message invalid
+    at the 15th rejection, 28 ms after the first, and the ECU goes to LIMP with SENSOR_E2E."""
+    b = EcuBench()
+    b.to_run()
+    t0 = b.node.tick_count
+    for k in range(60):
+        if k % 2 == 0:
+            out = b.step(30.0, counter=_repeat(b, "ETB_SENSORS"))
+        else:
+            out = b.step(30.0)
+        if b.app.ecu_state != STATE_RUN:
+            break
+    assert b.app.ecu_state == STATE_LIMP
+    assert b.app.limp_tick == t0 + 28
+    assert b.app.dtc.mask == 1 << DTC_SENSOR_E2E  # no timeout: half the frames were good
+    rec = b.app.dtc.records[DTC_SENSOR_E2E]
+    assert (rec.first_tick, rec.freeze_value) == (t0 + 28, 15)  # 15 frames rejected
+    act = b.act(out)
+    assert (act["HBridgeEnable"], act["Duty"]) == (0, 0)
+    assert b.node.report()["rx_invalidations"] == 1
+
+
+def test_every_second_demand_frame_repeated_gives_demand_e2e_and_limp() -> None:
+    b = EcuBench()
+    b.to_run()
+    t0 = b.node.tick_count
+    for k in range(60):
+        b.sensors(30.0)
+        if k % 2 == 0:
+            b.bus.send("THROTTLE_DEMAND", counter=_repeat(b, "THROTTLE_DEMAND"),
+                       DemandPct=30 * 256)
+        else:
+            b.demand(30.0)
+        if b.node.tick_count % 10 == 0:
+            b.aux()
+        b.node.tick()
+    assert b.app.ecu_state == STATE_LIMP and b.app.limp_tick == t0 + 28
+    assert b.app.dtc.mask == 1 << DTC_DEMAND_E2E
+
+
+def test_an_invalid_aux_frame_sets_aux_e2e_only_and_falls_back_to_nominal_battery() -> None:
+    """PLANT_AUX (10 ms) with every second frame repeated: invalid at its 29th frame (280 ms),
+    a DTC but no LIMP, like its timeout; the battery voltage falls back to 14 V."""
+    b = EcuBench()
+    b.to_run()
+    assert b.app.vbat_v_q8 == VBAT_13V5_Q8
+    n_aux = 0
+    for _ in range(400):
+        t = b.node.tick_count
+        b.sensors(30.0)
+        b.demand(30.0)
+        if t % 10 == 0:
+            counter = _repeat(b, "PLANT_AUX") if n_aux % 2 == 0 else None
+            b.bus.send("PLANT_AUX", counter=counter, BatteryVoltage=VBAT_13V5_Q8)
+            n_aux += 1
+        b.node.tick()
+        if b.app.dtc.mask:
+            break
+    assert b.app.dtc.mask == 1 << DTC_AUX_E2E
+    assert n_aux == 29
+    assert b.app.ecu_state == STATE_RUN
+    assert b.app.vbat_v_q8 == etb_app.VBAT_DEFAULT_Q8
+
+
+def test_a_short_burst_of_bad_frames_leaves_the_ecu_running() -> None:
+    b = EcuBench()
+    b.to_run()
+    for _ in range(6):
+        b.step(30.0, counter=_repeat(b, "ETB_SENSORS"))
+    for _ in range(20):  # the bucket (18) drains
+        b.step(30.0)
+    for _ in range(6):
+        b.step(30.0, corrupt=True)
+    for _ in range(40):
+        b.step(30.0)
+    assert b.app.ecu_state == STATE_RUN and b.app.dtc.mask == 0
+    assert b.app.com.rejected() == 12 and not b.app._sensors.invalid
+    # the same two bursts 3 ms apart are one sustained fault: 18 - 3 + 18 >= 30
+    for _ in range(6):
+        b.step(30.0, counter=_repeat(b, "ETB_SENSORS"))
+    for _ in range(3):
+        b.step(30.0)
+    for _ in range(6):
+        b.step(30.0, corrupt=True)
+    assert b.app.ecu_state == STATE_LIMP and b.app.dtc.mask == 1 << DTC_SENSOR_E2E
+
+
 def test_etb_diag_counts_saturate_at_their_signal_widths() -> None:
     b = EcuBench()
     st_ = b.app._sensors.e2e_state

@@ -213,6 +213,7 @@ def test_bad_frames_are_rejected_and_never_used(tmp_path, kind, field):
     m, tr = run_scenario(tmp_path / "f", faults=[f"{kind}:6@0.7"], **kw)
     assert m[field] == 6 and m["frames_rejected"] == 6
     assert m["final_state"] == "RUN" and m["dtcs"] == []
+    assert m["rx_invalidations"] == 0  # a burst of 6 is within the E2E error bucket
     # A used corrupt frame would be a 62 % position jump; a rejected one costs a few stale
     # ticks at most.
     assert np.max(np.abs(tr["pos_pct"] - tr_ref["pos_pct"])) < 0.5

@@ -259,7 +259,7 @@ def test_run_covers_init_run_and_limp(run: tuple[Trace, Trace, Trace, EcuNode, l
     control = {"EtbApp._control", "shaper_step", "velocity_step", "spring_ff", "friction_comp",
                "plate_velocity_step",
                "pid_step", "current_pi_step", "duty_from_voltage", "dual_sensor_step",
-               "lowpass_step", "isqrt", "e2e_check", "crc16_profile5", "ComRx.process",
+               "lowpass_step", "isqrt", "e2e_check", "crc16_profile5", "e2e_good", "ComRx.process",
                "EtbApp.task_10ms", "EtbApp.task_100ms",
                # COM transmit is inside the tick too
                "ComTx.run", "ComTx.frames", "ComTx.encode", "AttrBinding.__call__",
