@@ -11,9 +11,11 @@ the bus's DBC, :class:`EcuNode` builds the ECU:
 * the executive running the application's tasks and then COM transmit.
 
 ``on_frame`` is the CAN receive interrupt (acceptance filter, RX FIFO); it returns True for the
-bench's lockstep trigger (``BENCH_SYNC``). ``tick`` is the 1 ms timer interrupt: one executive
-tick, whose frames it hands to the driver as python-can messages. Neither reads a clock; only the
-drivers in ``hil/drivers.py`` do.
+bench's lockstep trigger (``BENCH_SYNC``), and only for one that passes its E2E check (profile
+5, like every protected frame: a sync with a bad CRC, a repeated or out-of-sequence counter or
+the wrong length does not tick the ECU; it is counted in ``sync_rejected``). ``tick`` is the
+1 ms timer interrupt: one executive tick, whose frames it hands to the driver as python-can
+messages. Neither reads a clock; only the drivers in ``hil/drivers.py`` do.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import can
 from canlayer import checked
 from canlayer.com import AttrBinding, ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError, MessageSpec
+from canlayer.e2e import E2E_OK, E2ERxState, e2e_check
 from canlayer.timebase import TICK_US
 from firmware.common.executive import Executive
 from firmware.common.params import ParamSet
@@ -137,7 +140,12 @@ class EcuNode:
         self.executive = Executive(self.app, com_tx=self.tx.run)
         self.app.exec_kick = self.executive.kick
         syncs = [m for m in self.spec.sent_by([BENCH_NODE]) if m.tick_end]
+        self._sync = syncs[0] if syncs else None
+        if self._sync is not None and self._sync.e2e is None:
+            raise DbcError(f"{self._sync.name}: the lockstep trigger must be E2E-protected")
         self._sync_id = syncs[0].frame_id if syncs else -1
+        self.sync_e2e = E2ERxState()  # the lockstep trigger is checked like any protected frame
+        self.sync_rejected = 0  # syncs that did not tick the ECU (E2E, length, remote)
         self.stopped = False
 
     @property
@@ -145,12 +153,26 @@ class EcuNode:
         return self.executive.tick_count
 
     def on_frame(self, msg: can.Message) -> bool:
-        """Receive interrupt; returns True for a lockstep tick trigger (``BENCH_SYNC``)."""
+        """Receive interrupt; returns True for an accepted lockstep tick trigger
+        (``BENCH_SYNC``)."""
         fid = msg.arbitration_id
         if fid == self._sync_id and not msg.is_extended_id:
-            return True
+            return self._sync_ok(msg)
         self.rx.push(fid, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame)
         return False
+
+    def _sync_ok(self, msg: can.Message) -> bool:
+        sync = self._sync
+        assert sync is not None
+        data = bytes(msg.data)
+        if msg.is_remote_frame or len(data) != sync.length:
+            self.sync_rejected += 1
+            return False
+        assert sync.e2e is not None
+        if e2e_check(self.sync_e2e, data, sync.e2e) != E2E_OK:
+            self.sync_rejected += 1
+            return False
+        return True
 
     def tick(self) -> list[can.Message]:
         """Run one firmware tick and return the frames to transmit (tick-end frame last)."""
@@ -182,6 +204,9 @@ class EcuNode:
             "rejected_counter": rx.rejected_counter(),
             "rx_invalidations": rx.invalidations(),
             "rx_timeouts": rx.timeouts(),
+            "sync_rejected": self.sync_rejected,
+            "sync_rejected_crc": self.sync_e2e.n_bad_crc,
+            "sync_rejected_counter": self.sync_e2e.n_repeated + self.sync_e2e.n_wrong_sequence,
             "rx_fifo_overruns": rx.fifo_overruns,
             "rx_filtered_id": rx.filtered_id,
             "rx_filtered_format": rx.filtered_format,

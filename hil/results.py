@@ -67,6 +67,7 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "frames_rejected_by_plant": plant["plant"]["command_rejected_crc"]
         + plant["plant"]["command_rejected_counter"],
         "rx_invalidations": e["rx_invalidations"],
+        "sync_rejected": e["sync_rejected"],
         "rx_timeouts": e["rx_timeouts"],
         "rx_fifo_overruns": e["rx_fifo_overruns"],
         "tx_saturations": e["tx_saturations"],

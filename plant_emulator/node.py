@@ -12,7 +12,8 @@ frames). :class:`PlantNode` runs it with the shared CAN layer:
 * receive (``canlayer.com.ComRx``): every message the played nodes receive, E2E-checked like any
   receiver; only accepted frames reach the bench (the actuation) and the trace (the ECU's
   state); the ECU's tick-end frame (``HilTickEnd``, the actuation) is what a lockstep plant
-  waits for;
+  waits for, and only an accepted one ends the wait (a rejected actuation is no command, so it
+  cannot be the tick's command either);
 * ``integrate(k)``: the actuation's timeout is supervised (the H-bridge driver's communication
   watchdog: no valid command for ``PLANT_RX_TIMEOUT_PERIODS`` cycles switches it off), the
   trace row ``k`` is recorded and the model integrates ``[k, k+1]``.
@@ -105,6 +106,7 @@ class PlantNode:
         self.command_fresh = False
         self.sent = 0
         self.received = 0
+        self.tick_end_rejected = 0
         n = self.n_ticks
         columns = ("t_ms", "ecu_state", "act_fresh") + tuple(bench.trace_columns)
         self.trace = {c: np.zeros(n, dtype=np.float64) for c in columns}
@@ -154,14 +156,18 @@ class PlantNode:
 
     # ------------------------------------------------------------------ receive
     def on_frame(self, msg: can.Message, k: int) -> bool:
-        """Take one received frame; returns True for the ECU's tick-end frame (in lockstep the
-        plant integrates once it has it)."""
+        """Take one received frame; returns True for an *accepted* tick-end frame of the ECU
+        (in lockstep the plant integrates once it has it). A tick-end frame that the E2E check
+        rejects returns False and is counted in ``tick_end_rejected``."""
         self.received += 1
         fid = msg.arbitration_id
         m = self.rx.receive(fid, bytes(msg.data), k, msg.is_extended_id, msg.is_remote_frame)
         if m is not None:
             self._accepted(m, k)
-        return fid == self.awaited.frame_id and not msg.is_extended_id
+            return m is self._awaited_rx
+        if fid == self.awaited.frame_id and not msg.is_extended_id:
+            self.tick_end_rejected += 1
+        return False
 
     def _accepted(self, m: RxMessage, k: int) -> None:
         values = m.values
@@ -195,6 +201,7 @@ class PlantNode:
             "frames_received": self.received,
             "command_rejected_crc": act.n_bad_crc,
             "command_rejected_counter": act.n_repeated + act.n_wrong_sequence,
+            "tick_end_rejected": self.tick_end_rejected,
             "rx_rejected_crc": self.rx.rejected_crc(),
             "rx_rejected_counter": self.rx.rejected_counter(),
             "rx_filtered": self.rx.filtered(),

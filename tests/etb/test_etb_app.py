@@ -377,3 +377,32 @@ def test_etb_diag_counts_saturate_at_their_signal_widths() -> None:
     d = b.bus.find(out, "ETB_DIAG")
     assert d is not None and (d["RejectedFrames"], d["RxTimeouts"]) == (0xFFFF, 0xFF)
     assert b.node.tx["ETB_DIAG"].binding.saturations == 0  # saturated by the app, not COM
+
+
+# =========================================================================== the lockstep sync
+def test_only_an_accepted_bench_sync_ticks_the_ecu() -> None:
+    """The lockstep driver ticks the ECU when ``on_frame`` says so: a BENCH_SYNC with a bad CRC,
+    a repeated counter or the wrong length does not, and is counted."""
+    b = EcuBench()
+
+    def deliver(msg: can.Message) -> None:  # what hil.drivers.run_ecu_lockstep does
+        if b.node.on_frame(msg):
+            b.node.tick()
+
+    sync = b.spec["BENCH_SYNC"]
+    good = b.bus.frame("BENCH_SYNC")
+    deliver(good)
+    assert b.node.tick_count == 1
+    deliver(b.bus.frame("BENCH_SYNC", corrupt=True))
+    deliver(good)  # a replay of the last sync: repeated counter
+    deliver(can.Message(arbitration_id=sync.frame_id, data=bytes(good.data) + b"\x00",
+                        is_extended_id=False))
+    deliver(can.Message(arbitration_id=sync.frame_id, is_remote_frame=True, dlc=3,
+                        is_extended_id=False))
+    assert b.node.tick_count == 1
+    rep = b.node.report()
+    assert (rep["sync_rejected"], rep["sync_rejected_crc"], rep["sync_rejected_counter"]) == (
+        4, 1, 1)
+    deliver(b.bus.frame("BENCH_SYNC"))  # the counter the corrupted one carried: in the window
+    assert b.node.tick_count == 2
+    assert b.app.com.rejected() == 0  # the sync is not one of COM's messages
