@@ -8,6 +8,9 @@ target's ``fault_message``, ``ETB_SENSORS`` for the throttle):
   significant bit of the frame's first payload signal flips, so a frame used by mistake would
   jump visibly (62 % of travel for ``Tps1Raw``)
 * ``counter-repeat:N@T``  the next N sensor frames from T repeat the previous alive counter
+* ``counter-repeat-every:N@T``  from T on, every N-th sensor frame repeats the previous alive
+  counter, for good (N = 2: every second frame is rejected, a 50 % error rate that never lets
+  the receive timeout fire; the receiver's error bucket must catch it)
 * ``plant-stop@T``        the plant stops transmitting for good (the bench's sync goes on)
 * ``ecu-stop@T``          the ECU stops at tick T (no more frames: a crashed or unpowered ECU)
 
@@ -27,6 +30,7 @@ GENERIC_FAULTS: dict[str, str | None] = {
     "sensor-drop": "MS",
     "crc-corrupt": "N",
     "counter-repeat": "N",
+    "counter-repeat-every": "N",
     "plant-stop": None,
     "ecu-stop": None,
 }
@@ -104,6 +108,8 @@ class FaultPlan:
     faults: list[Fault]
     crc_left: int = 0
     repeat_left: int = 0
+    repeat_every: int = 0  # counter-repeat-every: period N (0: off)
+    repeat_from: int = 0  # ... and the tick it started at
     drop_until: int = -1
     stopped_from: int | None = None
     starting: list[Fault] = field(default_factory=list)  # target faults starting this tick
@@ -117,12 +123,20 @@ class FaultPlan:
                 self.crc_left += f.count
             elif f.kind == "counter-repeat":
                 self.repeat_left += f.count
+            elif f.kind == "counter-repeat-every":
+                self.repeat_every, self.repeat_from = f.count, k
             elif f.kind == "sensor-drop":
                 self.drop_until = max(self.drop_until, k + f.count * 1000 // TICK_US)
             elif f.kind == "plant-stop":
                 self.stopped_from = k
             elif f.kind not in GENERIC_FAULTS:
                 self.starting.append(f)
+
+    def repeats_at(self, k: int) -> bool:
+        """Whether ``counter-repeat-every`` makes the sensor frame of tick ``k`` a repeat
+        (ticks ``T + N - 1``, ``T + 2N - 1``, ...; N = 1 repeats every frame)."""
+        n = self.repeat_every
+        return n > 0 and k >= self.repeat_from and (k - self.repeat_from) % n == n - 1
 
     @property
     def silent(self) -> bool:

@@ -126,8 +126,9 @@ class PlantNode:
             return self.tx.encode(m, values)
         if k < plan.drop_until:
             return None
-        if plan.repeat_left > 0:
-            plan.repeat_left -= 1
+        if plan.repeat_left > 0 or plan.repeats_at(k):
+            if plan.repeat_left > 0:
+                plan.repeat_left -= 1
             assert m.e2e is not None
             return self.tx.encode(m, values, counter=(m.counter - 1) & COUNTER_MASK)
         data = self.tx.encode(m, values)

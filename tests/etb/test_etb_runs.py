@@ -221,6 +221,21 @@ def test_bad_frames_are_rejected_and_never_used(tmp_path, kind, field):
     assert ref["frames_rejected"] == 0
 
 
+def test_every_second_sensor_frame_repeated_gives_sensor_e2e_limp(tmp_path):
+    """counter-repeat-every:2: every second ETB_SENSORS frame repeats its counter, for good. Half
+    the frames are good, so the sensor never times out; COM's error bucket makes the message
+    invalid at the 15th rejection (the first at 701 ms), and the ECU goes to LIMP at 729 ms."""
+    m, tr = run_scenario(tmp_path / "r", profile="sine", duration_s=1.2, seed=2,
+                         faults=["counter-repeat-every:2@0.7"])
+    assert [d["dtc"] for d in m["dtcs"]] == ["SENSOR_E2E"]
+    assert m["dtcs"][0]["freeze_value"] == 15
+    assert m["limp_entered_ms"] == 729
+    _limp_checks(m, tr, 729 - 10)
+    assert m["rx_invalidations"] == 1 and m["rx_timeouts"] == 0
+    assert m["frames_rejected"] == m["frames_rejected_counter"] == 250  # 701, 703, ... 1199
+    assert m["sync_rejected"] == 0 and m["frames_rejected_by_plant"] == 0
+
+
 def test_tps2_offset_gives_plausibility_limp(tmp_path):
     m, tr = run_scenario(tmp_path / "t", profile="step", duration_s=1.5, seed=1,
                          faults=["tps2-offset:10@1.0"])
