@@ -96,6 +96,8 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "frames_rejected_counter": e["rejected_counter"],
         "frames_rejected_by_plant": plant["plant"]["command_rejected_crc"]
         + plant["plant"]["command_rejected_counter"],
+        "rx_invalidations": e["rx_invalidations"],
+        "sync_rejected": e["sync_rejected"],
         "rx_timeouts": e["rx_timeouts"],
         # frames a CAN controller's acceptance filter drops: foreign ids, 29-bit, RTR, length
         "rx_filtered_ecu": e["rx_filtered_id"] + e["rx_filtered_format"]

@@ -12,7 +12,8 @@ frames). :class:`PlantNode` runs it with the shared CAN layer:
 * receive (``canlayer.com.ComRx``): every message the played nodes receive, E2E-checked like any
   receiver; only accepted frames reach the bench (the actuation) and the trace (the ECU's
   state); the ECU's tick-end frame (``HilTickEnd``, the actuation) is what a lockstep plant
-  waits for;
+  waits for, and only an accepted one ends the wait (a rejected actuation is no command, so it
+  cannot be the tick's command either);
 * ``integrate(k)``: the actuation's timeout is supervised (the H-bridge driver's communication
   watchdog: no valid command for ``PLANT_RX_TIMEOUT_PERIODS`` cycles switches it off), the
   trace row ``k`` is recorded and the model integrates ``[k, k+1]``.
@@ -30,6 +31,7 @@ import numpy as np
 
 from canlayer.com import ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError
+from canlayer.e2e import COUNTER_MASK
 from plant_emulator.faults import Fault, FaultPlan
 from plant_emulator.trace import TraceWriter
 
@@ -108,6 +110,7 @@ class PlantNode:
         self.command_fresh = False
         self.sent = 0
         self.received = 0
+        self.tick_end_rejected = 0
         columns = ("t_ms", "ecu_state", "act_fresh") + tuple(bench.trace_columns)
         self.trace = TraceWriter(columns, trace_dir)
         self.ticks_done = 0
@@ -116,7 +119,7 @@ class PlantNode:
     def _frame(self, m: TxMessage, k: int) -> bytearray | None:
         """The data of message ``m`` in tick ``k``, with the fault plan applied (None: not sent)."""
         if m is self._sync:
-            return self.tx.encode(m, (0, 0, k & 0xFFFF))
+            return self.tx.encode(m, [0] * len(m.layout.names))  # header only: counter, CRC
         plan = self.plan
         if plan.silent:
             return None
@@ -125,10 +128,11 @@ class PlantNode:
             return self.tx.encode(m, values)
         if k < plan.drop_until:
             return None
-        if plan.repeat_left > 0:
-            plan.repeat_left -= 1
+        if plan.repeat_left > 0 or plan.repeats_at(k):
+            if plan.repeat_left > 0:
+                plan.repeat_left -= 1
             assert m.e2e is not None
-            return self.tx.encode(m, values, counter=(m.counter - 1) & m.e2e.counter_mask)
+            return self.tx.encode(m, values, counter=(m.counter - 1) & COUNTER_MASK)
         data = self.tx.encode(m, values)
         if plan.crc_left > 0:
             plan.crc_left -= 1
@@ -155,14 +159,18 @@ class PlantNode:
 
     # ------------------------------------------------------------------ receive
     def on_frame(self, msg: can.Message, k: int) -> bool:
-        """Take one received frame; returns True for the ECU's tick-end frame (in lockstep the
-        plant integrates once it has it)."""
+        """Take one received frame; returns True for an *accepted* tick-end frame of the ECU
+        (in lockstep the plant integrates once it has it). A tick-end frame that the E2E check
+        rejects returns False and is counted in ``tick_end_rejected``."""
         self.received += 1
         fid = msg.arbitration_id
         m = self.rx.receive(fid, bytes(msg.data), k, msg.is_extended_id, msg.is_remote_frame)
         if m is not None:
             self._accepted(m, k)
-        return fid == self.awaited.frame_id and not msg.is_extended_id
+            return m is self._awaited_rx
+        if fid == self.awaited.frame_id and not msg.is_extended_id:
+            self.tick_end_rejected += 1
+        return False
 
     def _accepted(self, m: RxMessage, k: int) -> None:
         values = m.values
@@ -198,7 +206,8 @@ class PlantNode:
             "frames_sent": self.sent,
             "frames_received": self.received,
             "command_rejected_crc": act.n_bad_crc,
-            "command_rejected_counter": act.n_repeated + act.n_skipped,
+            "command_rejected_counter": act.n_repeated + act.n_wrong_sequence,
+            "tick_end_rejected": self.tick_end_rejected,
             "rx_rejected_crc": self.rx.rejected_crc(),
             "rx_rejected_counter": self.rx.rejected_counter(),
             "rx_filtered": self.rx.filtered(),

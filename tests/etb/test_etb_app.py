@@ -6,13 +6,16 @@ from __future__ import annotations
 
 import can
 import pytest
-from ecubench import EcuBench
+from ecubench import VBAT_13V5_Q8, EcuBench
 
 import firmware.etb.app as etb_app
-from canlayer.e2e import E2E_OK, E2ERxState, e2e_check
+from canlayer.e2e import COUNTER_MASK, E2E_OK, E2ERxState, e2e_check
 from firmware.common.states import STATE_INIT, STATE_LIMP, STATE_RUN
 from firmware.etb.app import (
+    DTC_AUX_E2E,
+    DTC_DEMAND_E2E,
     DTC_INTERNAL,
+    DTC_SENSOR_E2E,
     DTC_SENSOR_TIMEOUT,
     DTC_TPS1_RANGE,
     DTC_TPS2_RANGE,
@@ -140,7 +143,7 @@ def test_bad_crc_and_repeated_counter_are_rejected_before_the_control_code() -> 
         b.step(30.0)
         poss.append(b.app.pos_pct_q8)
     # replay: valid CRC but the counter of the last accepted frame
-    b.sensors(absurd, counter=(b.bus.counters["ETB_SENSORS"] - 1) & 0x0F)
+    b.sensors(absurd, counter=(b.bus.counters["ETB_SENSORS"] - 1) & COUNTER_MASK)
     b.demand(30.0)
     b.node.tick()
     poss.append(b.app.pos_pct_q8)
@@ -158,7 +161,8 @@ def test_bad_crc_and_repeated_counter_are_rejected_before_the_control_code() -> 
     diag = [m for m in out if m.arbitration_id == b.spec["ETB_DIAG"].frame_id]
     assert len(diag) == 1
     d = b.bus.decode(diag[0])
-    assert (d["RejectedCrc"], d["RejectedCounter"], d["RxTimeouts"]) == (1, 1, 0)
+    assert (d["RejectedFrames"], d["RxTimeouts"], d["DtcMask"]) == (2, 0, 0)
+    assert not b.app._sensors.invalid and b.app._sensors.err_bucket == 0  # drained again
 
 
 def test_limp_latches_when_valid_frames_return() -> None:
@@ -194,7 +198,7 @@ def test_tx_schedule_status_10ms_diag_100ms_actuation_last() -> None:
             st_ = b.bus.decode(out[0])
             assert st_["EcuState"] == b.app.ecu_state
             assert st_["PositionPct"] == b.app.pos_pct_q8
-            assert st_["DutyCmd"] == b.app.duty_q15
+            assert st_["SetpointPct"] == b.app.ref_pct_q8
             states.add(st_["EcuState"])
     assert states == {STATE_INIT, STATE_RUN}
 
@@ -266,3 +270,139 @@ def test_a_value_out_of_range_anywhere_reaches_the_safe_state_never_an_exception
         pass
     assert ctrl["CurrentFeedFwd"] == 32767
     assert b.node.tx["ETB_CONTROL"].binding.saturations >= 1
+
+
+# =========================================================================== E2E validity
+def _repeat(b: EcuBench, message: str) -> int:
+    """The counter of the last frame of ``message`` again (a repeat of it)."""
+    return (b.bus.counters[message] - 1) & COUNTER_MASK
+
+
+def test_every_second_sensor_frame_repeated_gives_sensor_e2e_and_limp_in_28_ms() -> None:
+    """The campaign's stream: every second ETB_SENSORS frame repeats the counter. Every other
+    frame is good, so the sensor never times out; COM's error bucket makes the message invalid
+    at the 15th rejection, 28 ms after the first, and the ECU goes to LIMP with SENSOR_E2E."""
+    b = EcuBench()
+    b.to_run()
+    t0 = b.node.tick_count
+    for k in range(60):
+        if k % 2 == 0:
+            out = b.step(30.0, counter=_repeat(b, "ETB_SENSORS"))
+        else:
+            out = b.step(30.0)
+        if b.app.ecu_state != STATE_RUN:
+            break
+    assert b.app.ecu_state == STATE_LIMP
+    assert b.app.limp_tick == t0 + 28
+    assert b.app.dtc.mask == 1 << DTC_SENSOR_E2E  # no timeout: half the frames were good
+    rec = b.app.dtc.records[DTC_SENSOR_E2E]
+    assert (rec.first_tick, rec.freeze_value) == (t0 + 28, 15)  # 15 frames rejected
+    act = b.act(out)
+    assert (act["HBridgeEnable"], act["Duty"]) == (0, 0)
+    assert b.node.report()["rx_invalidations"] == 1
+
+
+def test_every_second_demand_frame_repeated_gives_demand_e2e_and_limp() -> None:
+    b = EcuBench()
+    b.to_run()
+    t0 = b.node.tick_count
+    for k in range(60):
+        b.sensors(30.0)
+        if k % 2 == 0:
+            b.bus.send("THROTTLE_DEMAND", counter=_repeat(b, "THROTTLE_DEMAND"),
+                       DemandPct=30 * 256)
+        else:
+            b.demand(30.0)
+        if b.node.tick_count % 10 == 0:
+            b.aux()
+        b.node.tick()
+    assert b.app.ecu_state == STATE_LIMP and b.app.limp_tick == t0 + 28
+    assert b.app.dtc.mask == 1 << DTC_DEMAND_E2E
+
+
+def test_an_invalid_aux_frame_sets_aux_e2e_only_and_falls_back_to_nominal_battery() -> None:
+    """PLANT_AUX (10 ms) with every second frame repeated: invalid at its 29th frame (280 ms),
+    a DTC but no LIMP, like its timeout; the battery voltage falls back to 14 V."""
+    b = EcuBench()
+    b.to_run()
+    assert b.app.vbat_v_q8 == VBAT_13V5_Q8
+    n_aux = 0
+    for _ in range(400):
+        t = b.node.tick_count
+        b.sensors(30.0)
+        b.demand(30.0)
+        if t % 10 == 0:
+            counter = _repeat(b, "PLANT_AUX") if n_aux % 2 == 0 else None
+            b.bus.send("PLANT_AUX", counter=counter, BatteryVoltage=VBAT_13V5_Q8)
+            n_aux += 1
+        b.node.tick()
+        if b.app.dtc.mask:
+            break
+    assert b.app.dtc.mask == 1 << DTC_AUX_E2E
+    assert n_aux == 29
+    assert b.app.ecu_state == STATE_RUN
+    assert b.app.vbat_v_q8 == etb_app.VBAT_DEFAULT_Q8
+
+
+def test_a_short_burst_of_bad_frames_leaves_the_ecu_running() -> None:
+    b = EcuBench()
+    b.to_run()
+    for _ in range(6):
+        b.step(30.0, counter=_repeat(b, "ETB_SENSORS"))
+    for _ in range(20):  # the bucket (18) drains
+        b.step(30.0)
+    for _ in range(6):
+        b.step(30.0, corrupt=True)
+    for _ in range(40):
+        b.step(30.0)
+    assert b.app.ecu_state == STATE_RUN and b.app.dtc.mask == 0
+    assert b.app.com.rejected() == 12 and not b.app._sensors.invalid
+    # the same two bursts 3 ms apart are one sustained fault: 18 - 3 + 18 >= 30
+    for _ in range(6):
+        b.step(30.0, counter=_repeat(b, "ETB_SENSORS"))
+    for _ in range(3):
+        b.step(30.0)
+    for _ in range(6):
+        b.step(30.0, corrupt=True)
+    assert b.app.ecu_state == STATE_LIMP and b.app.dtc.mask == 1 << DTC_SENSOR_E2E
+
+
+def test_etb_diag_counts_saturate_at_their_signal_widths() -> None:
+    b = EcuBench()
+    st_ = b.app._sensors.e2e_state
+    st_.n_bad_crc = st_.n_repeated = 40000
+    b.app._aux.timeouts = 300
+    assert (b.app.n_rx_rejected, b.app.n_rx_timeouts) == (0xFFFF, 0xFF)
+    out = b.step(30.0)  # tick 0 sends ETB_DIAG
+    d = b.bus.find(out, "ETB_DIAG")
+    assert d is not None and (d["RejectedFrames"], d["RxTimeouts"]) == (0xFFFF, 0xFF)
+    assert b.node.tx["ETB_DIAG"].binding.saturations == 0  # saturated by the app, not COM
+
+
+# =========================================================================== the lockstep sync
+def test_only_an_accepted_bench_sync_ticks_the_ecu() -> None:
+    """The lockstep driver ticks the ECU when ``on_frame`` says so: a BENCH_SYNC with a bad CRC,
+    a repeated counter or the wrong length does not, and is counted."""
+    b = EcuBench()
+
+    def deliver(msg: can.Message) -> None:  # what hil.drivers.run_ecu_lockstep does
+        if b.node.on_frame(msg):
+            b.node.tick()
+
+    sync = b.spec["BENCH_SYNC"]
+    good = b.bus.frame("BENCH_SYNC")
+    deliver(good)
+    assert b.node.tick_count == 1
+    deliver(b.bus.frame("BENCH_SYNC", corrupt=True))
+    deliver(good)  # a replay of the last sync: repeated counter
+    deliver(can.Message(arbitration_id=sync.frame_id, data=bytes(good.data) + b"\x00",
+                        is_extended_id=False))
+    deliver(can.Message(arbitration_id=sync.frame_id, is_remote_frame=True, dlc=3,
+                        is_extended_id=False))
+    assert b.node.tick_count == 1
+    rep = b.node.report()
+    assert (rep["sync_rejected"], rep["sync_rejected_crc"], rep["sync_rejected_counter"]) == (
+        4, 1, 1)
+    deliver(b.bus.frame("BENCH_SYNC"))  # the counter the corrupted one carried: in the window
+    assert b.node.tick_count == 2
+    assert b.app.com.rejected() == 0  # the sync is not one of COM's messages
