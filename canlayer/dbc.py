@@ -25,6 +25,7 @@ Reads are bounded: a DBC must be a regular file of at most ``DBC_MAX_BYTES``.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections.abc import Iterable, Iterator, Sequence
@@ -79,14 +80,54 @@ def load_database(path: str | os.PathLike[str]) -> Database:
         raise DbcError(f"DBC {p} is not a regular file")
     if st.st_size > DBC_MAX_BYTES:
         raise DbcError(f"DBC {p} is {st.st_size} bytes, more than the {DBC_MAX_BYTES} allowed")
+    warnings = _CantoolsWarnings()
     try:
-        db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
+        with warnings:
+            db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
     except Exception as exc:  # cantools raises several unrelated types for a bad file
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise DbcError(f"cannot parse DBC {p}: {first}") from None
     if not isinstance(db, Database):
         raise DbcError(f"cannot parse DBC {p}: not a CAN database")
+    _check_unique(db, p)
+    if warnings.messages:  # e.g. a message overwritten in cantools' id table: never silent
+        raise DbcError(f"DBC {p}: {warnings.messages[0]}")
     return db
+
+
+class _CantoolsWarnings(logging.Handler):
+    """What cantools logs while it parses (it warns, then goes on, where we must refuse)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+        self._logger = logging.getLogger("cantools")
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+    def __enter__(self) -> None:
+        self._propagate = self._logger.propagate
+        self._logger.addHandler(self)
+        self._logger.propagate = False  # nothing reaches the user's stderr
+
+    def __exit__(self, *exc: object) -> None:
+        self._logger.removeHandler(self)
+        self._logger.propagate = self._propagate
+
+
+def _check_unique(db: Database, path: Path) -> None:
+    """Two messages of one file on one id (or with one name) are refused by name."""
+    seen_id: dict[int, str] = {}
+    seen_name: set[str] = set()
+    for m in db.messages:
+        if m.frame_id in seen_id:
+            raise DbcError(f"DBC {path}: message id 0x{m.frame_id:X} twice: "
+                           f"{seen_id[m.frame_id]} and {m.name}")
+        if m.name in seen_name:
+            raise DbcError(f"DBC {path}: message name {m.name} twice")
+        seen_id[m.frame_id] = m.name
+        seen_name.add(m.name)
 
 
 def _attr(obj: Message | Signal, name: str) -> int | None:

@@ -11,8 +11,6 @@ import json
 import signal
 import sys
 
-from canlayer.transport import TRANSPORTS
-
 GENERIC_KEY_METRICS = (
     "frames_rejected", "final_state", "limp_entered_ms", "deadline_misses",
     "period_jitter_p99_us", "realtime_factor", "bus_load_pct",
@@ -26,6 +24,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
+    from canlayer.transport import TRANSPORTS
+
     p = sub.add_parser("run", help="run a HIL scenario")
     tsub = p.add_subparsers(dest="target", required=True, metavar="TARGET",
                             parser_class=_Parser)
@@ -64,6 +64,9 @@ def _interrupt(signum, frame):  # type: ignore[no-untyped-def]
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit status: 0 done; 1 the run started but failed; 2 bad input; 130 interrupted
+    (SIGINT or SIGTERM, at any moment from here on: before this line runs, while the Python
+    interpreter itself starts, Python's own defaults apply)."""
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         return _main(argv)
@@ -73,9 +76,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    try:
-        from hil.targets import TargetError, registry
+    from hil.targets import TargetError, registry  # an interrupt here goes to main()
 
+    try:
         targets = registry()
     except TargetError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -122,14 +125,32 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         return _cmd_run(args, targets[args.target])
     if args.cmd == "bench":
         from hil.benchmark import run_bench
+        from hil.config import MAX_DURATION_S, RunError
+
+        for flag, value in (("--duration", args.duration),
+                            ("--realtime-duration", args.realtime_duration)):
+            if not 0 < value <= MAX_DURATION_S:
+                raise RunError(f"bad {flag} {value!r}: seconds > 0 and at most "
+                               f"{MAX_DURATION_S} expected")
 
         print(json.dumps(run_bench(args.duration, args.realtime_duration, args.out), indent=2))
         return 0
     if args.cmd == "bound":
+        from hil.config import RunError
         from plant_emulator.etb.time_optimal import time_optimal_step
 
-        r = time_optimal_step(from_pct=args.from_pct, to_pct=args.to_pct,
-                              duty_limit=args.duty_max)
+        for flag, pct in (("--from-pct", args.from_pct), ("--to-pct", args.to_pct)):
+            if not 0.0 <= pct <= 100.0:
+                raise RunError(f"bad {flag} {pct!r}: percent of travel 0..100 expected")
+        if args.from_pct == args.to_pct:
+            raise RunError("--from-pct and --to-pct are equal: no step")
+        if not 0.0 < args.duty_max <= 1.0:
+            raise RunError(f"bad --duty-max {args.duty_max!r}: a duty cycle in (0, 1] expected")
+        try:
+            r = time_optimal_step(from_pct=args.from_pct, to_pct=args.to_pct,
+                                  duty_limit=args.duty_max)
+        except ValueError as exc:
+            raise RunError(f"no time-optimal step: {exc}") from None
         r.pop("run", None)
         print(json.dumps(r, indent=2))
         return 0

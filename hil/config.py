@@ -125,19 +125,48 @@ def validate(cfg: RunConfig) -> tuple[Target, Sequence[float], BusSpec]:
     if unknown:
         raise RunError(f"target {target.name} has no option {sorted(unknown)[0]!r}")
     if not (cfg.duration_s > 0) or cfg.duration_s > MAX_DURATION_S:
-        raise RunError(f"bad --duration {cfg.duration_s!r}: seconds > 0 expected")
+        raise RunError(f"bad --duration {cfg.duration_s!r}: seconds > 0 and at most "
+                       f"{MAX_DURATION_S} expected")
+    if n_ticks(cfg) < 1:
+        raise RunError(f"bad --duration {cfg.duration_s!r}: at least one tick "
+                       f"({TICK_S * 1000:g} ms) expected")
+    if cfg.seed < 0:
+        raise RunError(f"bad --seed {cfg.seed}: an integer >= 0 expected")
+    if not cfg.out.strip():
+        raise RunError("bad --out '': an output directory expected")
     if cfg.profile is None and not cfg.profile_csv:
         cfg.profile = target.default_profile
     try:
         setpoints = setpoints_for(cfg, target)
-        target.ecu.build_calibration(cfg.calibration_overrides(target))  # derived values too
-        cfg.parsed_faults(target)
+        faults = cfg.parsed_faults(target)
         spec = target.bus_spec()
         choice = resolve_transport(cfg.transport, cfg.channel)
+        _dry_build(cfg, target, spec, setpoints, faults)
     # ProfileError, CalibrationError, FaultError and TransportError are ValueErrors
     except (ValueError, DbcError) as exc:
         raise RunError(str(exc)) from None
+    end_ms = round(cfg.duration_s * 1000)
+    for text, fault in zip(cfg.faults, faults, strict=True):
+        if fault.at_ms >= end_ms:
+            raise RunError(f"--fault {text!r} is at or after the run's end "
+                           f"({cfg.duration_s:g} s): it would never happen")
     cfg.interface = choice.interface
     cfg.channel = choice.channel or unique_channel()
     cfg.bus_note = choice.note
     return target, setpoints, spec
+
+
+def _dry_build(cfg: RunConfig, target: Target, spec: BusSpec, setpoints: Sequence[float],
+               faults: Sequence[Fault]) -> None:
+    """Build both nodes once, as the children will: a DBC that lacks a message the target's
+    firmware or bench uses is refused here, not in a child after the run started."""
+    from firmware.node import make_ecu
+    from plant_emulator.node import PlantNode
+
+    try:
+        make_ecu(target.ecu, spec, cfg.calibration_overrides(target))
+        bench = target.plant.make_bench(spec, setpoints, cfg.seed)
+        PlantNode(target.plant, spec, bench, setpoints, list(faults), cfg.lockstep)
+    except KeyError as exc:
+        raise RunError(f"the DBC files ({', '.join(p.name for p in spec.paths)}) have no "
+                       f"message {exc.args[0]!r}, which target {target.name} uses") from None

@@ -31,7 +31,9 @@ def main(argv: list[str]) -> int:
         stop.set()
 
     signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, handler)  # run by hand; under the runner SIGINT stays
+        # ignored (a terminal's Ctrl-C reaches the whole group; the runner stops us in order)
     try:
         return _run(role, rundir, stop)
     except Exception as exc:  # noqa: BLE001 - one line for the user; HIL_DEBUG=1 re-raises

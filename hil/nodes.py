@@ -37,6 +37,7 @@ from plant_emulator.node import PlantNode
 WATCHDOG_S = 1.0  # a firmware tick that has not returned after this long has hung
 ECU_REPORT = "ecu_report.json"
 PLANT_REPORT = "plant_report.json"
+TRACE_PARTS = "trace.parts"  # the trace's chunk files while the plant runs (trace.py)
 
 
 def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: StartClock,
@@ -86,7 +87,7 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
     faults = cfg.parsed_faults(target)
     bench = target.plant.make_bench(spec, setpoints, cfg.seed)
     node = PlantNode(target.plant, spec, bench, setpoints, faults, cfg.lockstep,
-                     trace_dir=rundir / "trace.parts")
+                     trace_dir=rundir / TRACE_PARTS)
     log = FrameLog(rundir / "frames.log", cfg.channel or "hil0", cfg.lockstep,
                    frozenset(spec.by_id))
     if ready is not None:

@@ -24,6 +24,7 @@ import select
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -90,14 +91,17 @@ class Children:
         self.lines[role] = _Lines(p.stdout.fileno())
         return p
 
-    def wait_ready(self, role: str) -> None:
-        """Block until ``role`` prints READY (ChildError if it ends or takes too long)."""
+    def wait_ready(self, role: str, stop: threading.Event | None = None) -> bool:
+        """Block until ``role`` prints READY (True), or ``stop`` is set (False: a signal during
+        start-up); ChildError if it ends or takes too long."""
         p = self.procs[role]
         t_end = time.monotonic() + CHILD_READY_TIMEOUT_S
         while time.monotonic() < t_end:
+            if stop is not None and stop.is_set():
+                return False
             for line in self.lines[role].read(0.1):
                 if line == READY_LINE:
-                    return
+                    return True
             if self.lines[role].eof or p.poll() is not None:
                 break
         status = p.poll()

@@ -46,7 +46,12 @@ class LazyTrace(Mapping[str, np.ndarray]):
 
 
 def load_trace(rundir: Path) -> Mapping[str, np.ndarray]:
-    return LazyTrace(rundir / "trace.npz")
+    path = rundir / "trace.npz"
+    try:
+        return LazyTrace(path)
+    except (OSError, ValueError) as exc:  # missing (the plant did not finish) or torn
+        raise RunError(f"no readable trace in {rundir}: {exc.strerror or exc}"
+                       if isinstance(exc, OSError) else f"{path} is not a trace: {exc}") from None
 
 
 def read_report(path: Path) -> dict:

@@ -15,6 +15,7 @@ Exit statuses of ``hil run``: 0 done, 1 the run failed (:class:`RunFailed`), 2 b
 
 from __future__ import annotations
 
+import shutil
 import signal
 import subprocess
 import sys
@@ -30,6 +31,7 @@ from hil.config import RunConfig, RunError, n_ticks, validate
 from hil.nodes import (
     ECU_REPORT,
     PLANT_REPORT,
+    TRACE_PARTS,
     progress_printer,
     run_ecu_node,
     run_plant_node,
@@ -43,7 +45,7 @@ from plant_emulator.faults import ecu_stop_tick
 STALL_S = 3.0  # no plant heartbeat for this long: the plant is stopped or stuck
 START_DELAY_S = 0.1  # between GO and the common start time (both children are waiting)
 STALE_RESULTS = ("metrics.json", ECU_REPORT, PLANT_REPORT, "trace.npz", "frames.log",
-                 "plot.png", "bus.dbc", "setpoints.npy", "run_config.json")
+                 "plot.png", "bus.dbc", "run_config.json")
 
 __all__ = ["RunConfig", "RunError", "RunFailed", "RunInterrupted", "load_trace", "run"]
 
@@ -77,8 +79,8 @@ def _run_processes(cfg: RunConfig, target: Target, rundir: Path,
     try:
         ecu = kids.start("ecu", rundir)
         plant = kids.start("plant", rundir)
-        kids.wait_ready("ecu")
-        kids.wait_ready("plant")
+        if not (kids.wait_ready("ecu", stop) and kids.wait_ready("plant", stop)):
+            return None  # interrupted during start-up
         kids.go(time.monotonic_ns() + int(START_DELAY_S * 1e9))
         t_end = time.monotonic() + overall_deadline_s(cfg)
         while plant.poll() is None:
@@ -106,6 +108,10 @@ def _run_processes(cfg: RunConfig, target: Target, rundir: Path,
         return str(exc)
     finally:
         kids.terminate_all()
+        if cfg.interface == "unixcan" and cfg.channel:
+            from canlayer.transport.unixcan import sweep_channel
+
+            sweep_channel(cfg.channel)  # a child killed after the stop timeout left its socket
 
 
 def _report_error(path: Path) -> str | None:
@@ -177,6 +183,26 @@ def _failure(cfg: RunConfig, rundir: Path, stopped: bool, reason: str | None,
     return None
 
 
+def prepare_rundir(rundir: Path) -> Path:
+    """Create ``rundir`` and remove every result of an earlier run from it: a failed re-run
+    never leaves an old log or plot beside the new config."""
+    try:
+        rundir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunError(f"cannot use output directory {rundir}: {exc.strerror or exc}") from None
+    for name in STALE_RESULTS:
+        path = rundir / name
+        try:
+            if path.is_dir() and not path.is_symlink():
+                raise IsADirectoryError(21, "is a directory, not an earlier result")
+            path.unlink(missing_ok=True)
+        except OSError as exc:
+            raise RunError(f"cannot use output directory {rundir}: {name}: "
+                           f"{exc.strerror or exc}") from None
+    shutil.rmtree(rundir / TRACE_PARTS, ignore_errors=True)  # chunks of a killed run
+    return rundir
+
+
 def _read(path: Path) -> dict | None:
     try:
         return read_report(path)
@@ -187,6 +213,7 @@ def _read(path: Path) -> dict | None:
 def run(cfg: RunConfig, announce: bool = False) -> dict:
     """Run one scenario; ``announce`` prints the bus (and any physical-bus note) to stderr."""
     target, setpoints, spec = validate(cfg)
+    rundir = prepare_rundir(Path(cfg.out))
     try:
         check_bus_is_ours(cfg)
     except TransportError as exc:
@@ -197,13 +224,6 @@ def run(cfg: RunConfig, announce: bool = False) -> dict:
         print(f"bus: {cfg.interface} channel {cfg.channel}{hint}", file=sys.stderr)
         if cfg.bus_note:
             print(f"note: {cfg.bus_note}", file=sys.stderr)
-    rundir = Path(cfg.out)
-    try:
-        rundir.mkdir(parents=True, exist_ok=True)
-        for stale in STALE_RESULTS:
-            (rundir / stale).unlink(missing_ok=True)
-    except OSError as exc:
-        raise RunError(f"cannot use output directory {rundir}: {exc.strerror or exc}") from None
     cfg.save(rundir)
     (rundir / "bus.dbc").write_text(spec.merged_dbc_text())
     stop = threading.Event()

@@ -79,7 +79,7 @@ def parse_fault(spec: str, kinds: Mapping[str, str | None] = GENERIC_FAULTS) -> 
         at = float(at_s)
     except ValueError:
         raise FaultError(f"bad time {at_s!r} in --fault {spec!r} (seconds expected)") from None
-    if not math.isfinite(at) or at < 0:
+    if not math.isfinite(at * 1000) or at < 0:
         raise FaultError(f"bad time {at_s!r} in --fault {spec!r} (seconds >= 0 expected)")
     unit = kinds[kind]
     value: float | None = None

@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import re
 import socket
+from pathlib import Path
 from typing import NamedTuple
 
 import can
@@ -87,7 +88,20 @@ def check_channel(interface: str, channel: str) -> None:
             f"(at most {15 if interface == 'socketcan' else 64} characters)")
 
 
+ARPHRD_CAN = 280  # /sys/class/net/NAME/type of a CAN interface (linux/if_arp.h)
+
+
+def is_can_netdev(name: str) -> bool:
+    try:
+        return int(Path(f"/sys/class/net/{name}/type").read_text()) == ARPHRD_CAN
+    except (OSError, ValueError):
+        return False
+
+
 def _check_socketcan(channel: str) -> None:
+    if netdev_exists(channel) and not is_can_netdev(channel):
+        raise TransportError(f"socketcan: {channel!r} is a network interface but not a CAN "
+                             "one; name a CAN interface (vcan0, can0)")
     if not socketcan_available():
         raise TransportError(
             "socketcan: this kernel has no AF_CAN support; use --transport unix instead"

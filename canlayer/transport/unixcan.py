@@ -189,6 +189,14 @@ def live_members(channel: str) -> list[str]:
     return live
 
 
+def sweep_channel(channel: str) -> None:
+    """Remove the socket files of dead members (a member killed with SIGKILL cannot unlink its
+    own) and the channel directory if that leaves it empty."""
+    live_members(channel)
+    with contextlib.suppress(OSError):
+        os.rmdir(channel_dir(channel))
+
+
 class UnixCanBus(can.BusABC):
     """CAN bus over Unix-domain datagram sockets in a shared directory (see module docstring).
 

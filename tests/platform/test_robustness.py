@@ -4,7 +4,7 @@ two runs at once, a foreign member at start, python-can configured for a physica
 Each failing run must end within a stated bound with one clear error line, exit status 1, its
 partial frames.log flushed and parseable, no process and no socket left. The bounds: a silent
 ECU is found by the plant in ``LOCKSTEP_GUARD_S`` (1 s), a stopped plant by the runner in
-``STALL_S`` (2 s), a member that stops reading by a send timeout (0.5 s); stopping the children
+``STALL_S`` (3 s), a member that stops reading by a send timeout (0.5 s); stopping the children
 takes at most ``CHILD_STOP_TIMEOUT_S`` (3 s) more.
 """
 
@@ -188,3 +188,22 @@ def test_python_can_configured_for_a_physical_bus_is_not_opened(tmp_path: Path,
     assert "never uses" in r.stderr  # the note says why it was not used
     cfg = json.loads((out / "run_config.json").read_text())
     assert cfg["interface"] == "unixcan" and cfg["channel"].startswith("hil-")
+
+
+def test_a_failed_rerun_leaves_no_result_of_the_earlier_run(tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    first = hil("run", "etb", "--duration", "0.5", "--transport", "unix", "--out", str(out),
+                env=env(tmp_path))
+    assert first.returncode == 0 and (out / "plot.png").exists(), first.stderr
+    old_lines = len((out / "frames.log").read_text().splitlines())
+    (out / "trace.parts").mkdir()  # the chunk files of a killed run
+    (out / "trace.parts" / "angle_deg.f64").write_bytes(b"\0" * 64)
+    again = hil("run", "etb", "--duration", "2.0", "--transport", "unix", "--no-plot",
+                "--fault", "ecu-hang@0.2", "--out", str(out), env=env(tmp_path))
+    assert again.returncode == 1, again.stderr
+    assert not (out / "plot.png").exists()  # not drawn this time, and the old one is gone
+    assert not (out / "trace.parts").exists()
+    assert json.loads((out / "run_config.json").read_text())["faults"] == ["ecu-hang@0.2"]
+    new_lines = assert_log_parseable(out / "frames.log")
+    assert len(new_lines) != old_lines
+    assert json.loads((out / "metrics.json").read_text())["error"]

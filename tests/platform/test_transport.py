@@ -585,9 +585,15 @@ def test_socketcan_missing_interface(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_socketcan_on_a_physical_interface_says_so(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(transport, "socketcan_available", lambda: True)
     monkeypatch.setattr(transport, "netdev_exists", lambda name: True)
+    monkeypatch.setattr(transport, "is_can_netdev", lambda name: True)
     choice = resolve_transport("socketcan", "can0")
     assert choice.physical and "physical bus socketcan can0" in (choice.note or "")
     assert not resolve_transport("socketcan", "vcan3").physical
+
+
+def test_socketcan_on_a_network_interface_that_is_not_can() -> None:
+    with pytest.raises(TransportError, match="'lo' is a network interface but not a CAN one"):
+        resolve_transport("socketcan", "lo")
 
 
 def test_a_named_adapter_is_physical_and_needs_a_channel() -> None:
