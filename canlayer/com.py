@@ -241,6 +241,20 @@ class ComRx:
             n += m.invalidations
         return n
 
+    def conflicts(self) -> int:
+        """Repeated counters with other content than the accepted frame (``canlayer.e2e``)."""
+        n = 0
+        for m in self.by_id.values():
+            n += m.e2e_state.n_conflict
+        return n
+
+    def resyncs(self) -> int:
+        """Frames accepted by moving to a new counter sequence (``canlayer.e2e``)."""
+        n = 0
+        for m in self.by_id.values():
+            n += m.e2e_state.n_resync
+        return n
+
     def timeouts(self) -> int:
         n = 0
         for m in self.by_id.values():

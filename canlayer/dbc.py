@@ -35,7 +35,7 @@ import cantools
 from cantools.database.can import Database, Message, Signal
 
 from canlayer.codec import FrameLayout, SignalField
-from canlayer.e2e import DATA_ID_MAX, E2eLayout, protect
+from canlayer.e2e import COUNTER_BYTE, DATA_ID_MAX, E2eLayout, protect
 from canlayer.timebase import TICK_US
 
 DBC_DIR_DEFAULT = Path(__file__).resolve().parents[1] / "dbc"
@@ -48,6 +48,7 @@ ROLE_CRC = "Crc"
 ROLE_COUNTER = "Counter"
 DATA_ID_ATTR = "E2E_DataId"
 TICK_END_ATTR = "HilTickEnd"
+SYNC_TICK_SIGNAL = "SyncTickHigh"  # BENCH_SYNC: the tick's bits above the E2E counter
 
 
 class DbcError(Exception):
@@ -231,6 +232,48 @@ def _message_spec(db: Database, m: Message, source: str) -> MessageSpec:
                                                                  tuple(fields)),
         message=m, source=source, choices=choices,
     )
+
+
+class SyncTick:
+    """The tick a lockstep sync (``BENCH_SYNC``) names: its E2E counter is the tick's low byte,
+    ``SyncTickHigh`` the bits above it, so the sync carries ``tick mod 2**(8 + bits)``.
+
+    Why: the counter alone repeats every 256 ticks, and a header-only frame has nothing else
+    that changes, so a sync replayed from 255 ticks earlier is bit for bit the next one; a
+    receiver that checks the named tick against its own refuses any replay younger than
+    65.536 s (8 more bits), whatever its counter.
+    """
+
+    def __init__(self, m: MessageSpec) -> None:
+        if m.e2e is None or m.counter_index is None:
+            raise DbcError(f"{m.name}: the lockstep trigger must be E2E-protected")
+        try:
+            self.high_index = m.layout.index(SYNC_TICK_SIGNAL)
+        except KeyError:
+            raise DbcError(f"{m.name}: the lockstep trigger needs a {SYNC_TICK_SIGNAL} signal "
+                           "(the tick's bits above the counter)") from None
+        f = m.layout.fields[self.high_index]
+        if f.signed:
+            raise DbcError(f"{m.name}.{SYNC_TICK_SIGNAL}: must be unsigned")
+        self.counter_index = m.counter_index
+        self.n_values = len(m.layout.names)
+        self.high_bits = f.bits
+        self.high_shift = f.shift
+        self.mask = (1 << (8 + f.bits)) - 1
+
+    def values(self, tick: int) -> list[int]:
+        """Raw values of the sync of ``tick`` (the CRC slot is filled when it is protected)."""
+        v = [0] * self.n_values
+        v[self.counter_index] = tick & 0xFF
+        v[self.high_index] = (tick >> 8) & ((1 << self.high_bits) - 1)
+        return v
+
+    def named(self, data: bytes | bytearray) -> int:
+        """The tick (modulo ``mask + 1``) a sync frame names (read from the bytes directly: this
+        runs for every sync, in the receive interrupt)."""
+        word = int.from_bytes(data, "little")
+        high = (word >> self.high_shift) & ((1 << self.high_bits) - 1)
+        return data[COUNTER_BYTE] | (high << 8)
 
 
 class BusSpec:

@@ -48,11 +48,27 @@ Receiver rules (``e2e_check``), AUTOSAR ``E2E_P05Check``-like, in the order they
    * ``1 <= delta <= MAX_DELTA`` with ``MAX_DELTA = 1 + min(lost, LOST_CAP)`` -> ``E2E_OK``
      (``delta > 1``: frames were lost, and the bad-CRC frames just seen explain the gap; counted
      in ``n_ok_some_lost``, AUTOSAR's OKSOMELOST);
-   * ``delta > MAX_DELTA`` -> ``E2E_WRONGSEQUENCE``, rejected, and ``last_counter`` follows the
-     received counter, so the next in-sequence frame is accepted again (resynchronisation after
-     one rejected frame instead of a permanent lock-out; AUTOSAR P05 also stores the counter).
+   * ``delta > MAX_DELTA`` -> ``E2E_WRONGSEQUENCE``, rejected. The sequence does *not* move to
+     the received counter at once: it becomes the ``candidate``, and the receiver moves to it
+     only when the next CRC-valid frame continues it by exactly one (two consecutive frames
+     agree on a new sequence: a *resynchronisation*, counted in ``n_resync``). A frame in
+     sequence with ``last_counter`` drops the candidate. ``lost`` stays (the bad-CRC frames
+     still explain a gap of the old sequence).
 
-   OK and WRONGSEQUENCE clear ``lost``.
+     Why not AUTOSAR P05's "store the received counter": on a bus with a third member, one
+     injected or replayed CRC-valid frame then moved the sequence, so the genuine frame after it
+     was rejected too (a lockstep plant waited for an actuation that never came). Now a lone
+     foreign frame costs only itself, and a sender that really jumped (a gap without CRC errors,
+     a corrupted burst longer than ``LOST_CAP``, a restart) still costs exactly one frame: the
+     jumped-to frame is rejected, the one after it resynchronises.
+
+   OK clears ``lost`` and the candidate.
+
+A ``REPEATED`` frame whose CRC differs from the last accepted frame's is also a *conflict*
+(``n_conflict``): two different frames under one counter. Either the sender's counter is stuck
+while its data moves on, or a second sender used the counter (a replay or a forgery that was
+accepted first, whose genuine twin arrives now). The receiver cannot tell which and rejects it
+as REPEATED; the count (and ``conflict_crc``) lets the bench, which knows what it sent, tell.
 
 What the window costs and buys (``LOST_CAP = 6``):
 
@@ -64,8 +80,11 @@ What the window costs and buys (``LOST_CAP = 6``):
   or a replay of an old frame) is accepted only if its counter falls in the window: with no
   preceding CRC errors only ``delta == 1`` is, probability 1/256 for a counter that is uniform
   over 0..255; right after ``n`` bad-CRC frames ``(1 + min(n, LOST_CAP))/256``, at most 7/256
-  (2.7 %). A random payload must first pass the 16-bit CRC (1 in 65536), so a random frame is
-  accepted with probability at most 7/2^24. (A replay of the frame sent exactly 255 frames, or
+  (2.7 %). Two foreign frames in a row with consecutive counters (a replayed pair) can also
+  make the receiver resynchronise onto them (1/256 for two independent replays); that is
+  counted in ``n_resync``, which a sender without gaps never causes. A random payload must
+  first pass the 16-bit CRC (1 in 65536), so a random frame is accepted with probability at
+  most 7/2^24. (A replay of the frame sent exactly 255 frames, or
   a multiple of 256 frames minus one, earlier has the expected counter: no 8-bit counter can
   tell it apart; profile 5 has no freshness value.)
 
@@ -173,30 +192,45 @@ def protect(payload: bytearray, counter: int, layout: E2eLayout) -> None:
 class E2ERxState:
     """Receiver state of one protected frame: last accepted counter and outcome counts.
 
-    ``last_counter`` is -1 until the first good frame; ``lost`` counts the frames rejected for a
-    bad CRC since the frame ``last_counter`` came from (saturating at ``LOST_CAP``). The counts
-    saturate at 65535 (u16 on the target, as reported in the diagnostic frames).
+    ``last_counter`` is -1 until the first good frame; ``last_crc`` is the CRC field of that
+    frame; ``lost`` counts the frames rejected for a bad CRC since the frame ``last_counter``
+    came from (saturating at ``LOST_CAP``); ``candidate`` is the counter of the last
+    WRONGSEQUENCE frame, the sequence the receiver moves to if the next frame continues it (-1:
+    none). The counts saturate at 65535 (u16 on the target, as reported in the diagnostic
+    frames); ``n_conflict`` is a subset of ``n_repeated``, ``n_resync`` of ``n_ok``;
+    ``conflict_crc`` is the CRC field of the last conflicting frame.
     """
 
-    __slots__ = ("last_counter", "lost", "n_ok", "n_ok_some_lost", "n_bad_crc", "n_repeated",
-                 "n_wrong_sequence")
+    __slots__ = ("last_counter", "last_crc", "lost", "candidate", "n_ok", "n_ok_some_lost",
+                 "n_bad_crc", "n_repeated", "n_wrong_sequence", "n_conflict", "n_resync",
+                 "conflict_crc")
 
     last_counter: I16
+    last_crc: U16
     lost: U8
+    candidate: I16
     n_ok: U16
     n_ok_some_lost: U16
     n_bad_crc: U16
     n_repeated: U16
     n_wrong_sequence: U16
+    n_conflict: U16
+    n_resync: U16
+    conflict_crc: U16
 
     def __init__(self) -> None:
         self.last_counter = -1
+        self.last_crc = 0
         self.lost = 0
+        self.candidate = -1
         self.n_ok = 0
         self.n_ok_some_lost = 0  # accepted with delta > 1 (included in n_ok)
         self.n_bad_crc = 0
         self.n_repeated = 0
         self.n_wrong_sequence = 0
+        self.n_conflict = 0  # repeated counter, other CRC (included in n_repeated)
+        self.n_resync = 0  # accepted by moving to a new sequence (included in n_ok)
+        self.conflict_crc = 0
 
     def rejected(self) -> int:
         """Frames rejected so far (each count saturates separately)."""
@@ -204,9 +238,10 @@ class E2ERxState:
 
     def __repr__(self) -> str:
         return (
-            f"E2ERxState(last_counter={self.last_counter}, lost={self.lost}, n_ok={self.n_ok}, "
-            f"n_bad_crc={self.n_bad_crc}, n_repeated={self.n_repeated}, "
-            f"n_wrong_sequence={self.n_wrong_sequence})"
+            f"E2ERxState(last_counter={self.last_counter}, lost={self.lost}, "
+            f"candidate={self.candidate}, n_ok={self.n_ok}, n_bad_crc={self.n_bad_crc}, "
+            f"n_repeated={self.n_repeated}, n_wrong_sequence={self.n_wrong_sequence}, "
+            f"n_conflict={self.n_conflict}, n_resync={self.n_resync})"
         )
 
 
@@ -221,6 +256,16 @@ def e2e_reset(state: E2ERxState) -> None:
     """Forget the sequence (after a receive timeout); the counts are kept, they are diagnostics."""
     state.last_counter = -1
     state.lost = 0
+    state.candidate = -1
+
+
+def _accept(state: E2ERxState, counter: U8, crc: U16) -> None:
+    """``counter`` is the sequence now: the frame with CRC field ``crc`` is accepted."""
+    state.last_counter = counter
+    state.last_crc = crc
+    state.lost = 0
+    state.candidate = -1
+    state.n_ok = _inc_u16(state.n_ok)
 
 
 def e2e_check(state: E2ERxState, payload: bytes | bytearray, layout: E2eLayout) -> int:
@@ -228,8 +273,13 @@ def e2e_check(state: E2ERxState, payload: bytes | bytearray, layout: E2eLayout) 
 
     Only ``E2E_OK`` means the content may be used. See the module docstring for the rules.
     """
-    if (len(payload) < HEADER_BYTES
-            or payload[0] | (payload[1] << 8) != crc16_profile5(payload, layout.data_id)):
+    if len(payload) < HEADER_BYTES:
+        crc: U16 = 0
+        crc_ok = False
+    else:
+        crc = payload[0] | (payload[1] << 8)
+        crc_ok = crc == crc16_profile5(payload, layout.data_id)
+    if not crc_ok:
         state.n_bad_crc = _inc_u16(state.n_bad_crc)
         if state.lost < LOST_CAP:
             state.lost += 1
@@ -237,24 +287,30 @@ def e2e_check(state: E2ERxState, payload: bytes | bytearray, layout: E2eLayout) 
     counter: U8 = payload[COUNTER_BYTE]
     last = state.last_counter
     if last < 0:
-        state.last_counter = counter
-        state.lost = 0
-        state.n_ok = _inc_u16(state.n_ok)
+        _accept(state, counter, crc)
         return E2E_OK
     delta: U8 = (counter - last) & COUNTER_MASK
     if delta == 0:
         state.n_repeated = _inc_u16(state.n_repeated)
+        if crc != state.last_crc:  # the same counter, other content: a stuck counter or a forgery
+            state.n_conflict = _inc_u16(state.n_conflict)
+            state.conflict_crc = crc
         return E2E_REPEATED
     # The frames already rejected for their CRC explain a gap of up to ``lost`` counts: the
     # first good frame after them is in sequence, not a wrong sequence (it would otherwise be a
     # second, spurious rejection of a perfectly good frame).
     max_delta: U8 = 1 + state.lost
-    state.last_counter = counter
-    state.lost = 0
     if delta <= max_delta:
-        state.n_ok = _inc_u16(state.n_ok)
         if delta > 1:
             state.n_ok_some_lost = _inc_u16(state.n_ok_some_lost)
+        _accept(state, counter, crc)
         return E2E_OK
+    cand = state.candidate
+    if cand >= 0 and ((counter - cand) & COUNTER_MASK) == 1:
+        # Two consecutive frames continue a new sequence: the sender jumped, follow it.
+        state.n_resync = _inc_u16(state.n_resync)
+        _accept(state, counter, crc)
+        return E2E_OK
+    state.candidate = counter  # remembered, not followed: a lone foreign frame costs only itself
     state.n_wrong_sequence = _inc_u16(state.n_wrong_sequence)
     return E2E_WRONGSEQUENCE

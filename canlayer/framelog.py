@@ -31,7 +31,16 @@ class FrameLog:
     """The log writer and the run's measured bus load (a :class:`BusLoadMeter`, constant
     memory). ``known_ids``: the bus's own 11-bit ids; any other frame is *foreign*: logged as
     received, counted in ``foreign``, but it neither occupies the modelled lockstep timeline
-    nor counts in the measured load (it is not part of the bench's schedule)."""
+    nor counts in the measured load (it is not part of the bench's schedule).
+
+    A received frame with a known id is foreign too when the receiver says so (``rx(...,
+    own=False)``: the plant passes whether its COM accepted the frame). A third bus member can
+    send on the bench's ids; its frames are not the bench's schedule either, so they must not
+    move the timestamps of the bench's own frames (the lockstep log of a run with a third
+    member then holds the clean run's lines, unchanged, plus the foreign ones) nor raise
+    ``bus_load_pct``, which stays the load of the bench's traffic. They are counted in
+    ``foreign``. (A genuine frame that the receiver rejected because a foreign one took its
+    place counts as foreign, the accepted one as own: the count stays right.)"""
 
     def __init__(self, path: Path | None, channel: str, lockstep: bool,
                  known_ids: frozenset[int] | None = None) -> None:
@@ -44,9 +53,9 @@ class FrameLog:
         self.foreign = 0
         self.meter = BusLoadMeter()
 
-    def _stamp(self, msg: can.Message, k: int, is_rx: bool) -> None:
-        own = self.known_ids is None or (
-            msg.arbitration_id in self.known_ids and not msg.is_extended_id)
+    def _stamp(self, msg: can.Message, k: int, is_rx: bool, own: bool = True) -> None:
+        own = own and (self.known_ids is None or (
+            msg.arbitration_id in self.known_ids and not msg.is_extended_id))
         if self.lockstep:
             t = max(self._t_free_s, k * TICK_S)
             if own:
@@ -69,8 +78,9 @@ class FrameLog:
             msg.timestamp = time.time()
         self._stamp(msg, k, False)
 
-    def rx(self, msg: can.Message, k: int) -> None:
-        self._stamp(msg, k, True)
+    def rx(self, msg: can.Message, k: int, own: bool = True) -> None:
+        """A received frame; ``own`` False: the receiver found it is not the bench's."""
+        self._stamp(msg, k, True, own)
 
     def close(self) -> None:
         if self._writer is not None:

@@ -11,9 +11,12 @@ the bus's DBC, :class:`EcuNode` builds the ECU:
 * the executive running the application's tasks and then COM transmit.
 
 ``on_frame`` is the CAN receive interrupt (acceptance filter, RX FIFO); it returns True for the
-bench's lockstep trigger (``BENCH_SYNC``), and only for one that passes its E2E check (profile
-5, like every protected frame: a sync with a bad CRC, a repeated or out-of-sequence counter or
-the wrong length does not tick the ECU; it is counted in ``sync_rejected``). ``tick`` is the
+bench's lockstep trigger (``BENCH_SYNC``), and only for one that names the ECU's next tick
+(``canlayer.dbc.SyncTick``: a sync replayed from an earlier tick is *stale*, checked before and
+without touching the E2E state, so that a replay whose counter happens to be the next one does
+not make the genuine sync a repeat) and passes its E2E check (profile 5, like every protected
+frame: a sync with a bad CRC, a repeated or out-of-sequence counter or the wrong length does not
+tick the ECU). Every refused sync is counted in ``sync_rejected``. ``tick`` is the
 1 ms timer interrupt: one executive tick, whose frames it hands to the driver as python-can
 messages. Neither reads a clock; only the drivers in ``hil/drivers.py`` do.
 """
@@ -28,8 +31,9 @@ import can
 
 from canlayer import checked
 from canlayer.com import AttrBinding, ComRx, ComTx, RxMessage, TxMessage
-from canlayer.dbc import BusSpec, DbcError, MessageSpec
+from canlayer.dbc import BusSpec, DbcError, MessageSpec, SyncTick
 from canlayer.e2e import E2E_OK, E2ERxState, e2e_check
+from canlayer.rxaudit import ConflictLog
 from canlayer.timebase import TICK_US
 from firmware.common.executive import Executive
 from firmware.common.params import ParamSet
@@ -142,11 +146,14 @@ class EcuNode:
         self.app.exec_kick = self.executive.kick
         syncs = [m for m in self.spec.sent_by([BENCH_NODE]) if m.tick_end]
         self._sync = syncs[0] if syncs else None
-        if self._sync is not None and self._sync.e2e is None:
-            raise DbcError(f"{self._sync.name}: the lockstep trigger must be E2E-protected")
+        self._sync_tick = SyncTick(self._sync) if self._sync is not None else None
         self._sync_id = syncs[0].frame_id if syncs else -1
         self.sync_e2e = E2ERxState()  # the lockstep trigger is checked like any protected frame
-        self.sync_rejected = 0  # syncs that did not tick the ECU (E2E, length, remote)
+        self.sync_rejected = 0  # syncs that did not tick the ECU (any reason below)
+        self.sync_rejected_filtered = 0  # remote frame or wrong length
+        self.sync_rejected_stale = 0  # names another tick than the ECU's next (a replay)
+        self.sync_duplicates = 0  # stale ones naming the tick just run (see _sync_ok)
+        self.conflicts = ConflictLog(self.rx)  # for the bench, which knows what it sent
         self.stopped = False
         self.reset_requested = False  # set by the task watchdog: the MCU is being reset
 
@@ -169,11 +176,23 @@ class EcuNode:
         self.executive.skip(n)
 
     def _sync_ok(self, msg: can.Message) -> bool:
-        sync = self._sync
-        assert sync is not None
+        sync, fresh = self._sync, self._sync_tick
+        assert sync is not None and fresh is not None
         data = bytes(msg.data)
         if msg.is_remote_frame or len(data) != sync.length:
             self.sync_rejected += 1
+            self.sync_rejected_filtered += 1
+            return False
+        named = fresh.named(data)
+        tick = self.executive.tick_count
+        if named != tick & fresh.mask:
+            self.sync_rejected += 1
+            self.sync_rejected_stale += 1
+            if named == (tick - 1) & fresh.mask:
+                # A second sync for the tick just run: a copy of the one the ECU ticked on, or
+                # the genuine one, if the ECU ticked on a forgery first. The plant never sends
+                # one, so it is a second sender either way (the bench's verdict counts it).
+                self.sync_duplicates += 1
             return False
         assert sync.e2e is not None
         if e2e_check(self.sync_e2e, data, sync.e2e) != E2E_OK:
@@ -192,6 +211,7 @@ class EcuNode:
             self.stopped = True
             return []
         self.executive.tick()
+        self.conflicts.poll(self.executive.tick_count - 1)
         return [can.Message(arbitration_id=fid, data=data, is_extended_id=False)
                 for fid, data in self.tx.out]
 
@@ -218,7 +238,14 @@ class EcuNode:
             "rx_timeouts": rx.timeouts(),
             "sync_rejected": self.sync_rejected,
             "sync_rejected_crc": self.sync_e2e.n_bad_crc,
-            "sync_rejected_counter": self.sync_e2e.n_repeated + self.sync_e2e.n_wrong_sequence,
+            "sync_rejected_counter": self.sync_e2e.n_repeated + self.sync_e2e.n_wrong_sequence
+            + self.sync_rejected_stale,
+            "sync_rejected_stale": self.sync_rejected_stale,
+            "sync_rejected_filtered": self.sync_rejected_filtered,
+            "sync_duplicates": self.sync_duplicates,
+            "rx_conflicts": rx.conflicts(),
+            "rx_resyncs": rx.resyncs(),
+            "rx_conflict_log": self.conflicts.entries,
             "rx_fifo_overruns": rx.fifo_overruns,
             "rx_filtered_id": rx.filtered_id,
             "rx_filtered_format": rx.filtered_format,

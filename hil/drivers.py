@@ -165,8 +165,10 @@ class TaskWatchdog:
 # ---------------------------------------------------------------------------- plant
 def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
               stop: threading.Event, start: StartClock, progress: Progress | None = None,
-              ecu_stop_tick: int | None = None) -> LoopStats:
-    """Run every tick of ``node``; a stall or a send failure ends it with ``st.error`` set."""
+              ecu_stop_tick: int | None = None,
+              sent: Callable[[list[can.Message], int], None] | None = None) -> LoopStats:
+    """Run every tick of ``node``; a stall or a send failure ends it with ``st.error`` set.
+    ``sent(frames, k)`` sees the frames of tick ``k`` once they are on the bus."""
     st = LoopStats()
     n = node.n_ticks
     t0 = start()
@@ -178,7 +180,7 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
     # Frames received in tick k are logged after tick k+1's frames have been sent, so that in
     # lockstep the logging overlaps the ECU's tick instead of delaying the plant's next send.
     # Log order stays bus order: rx of tick k before tx of tick k+1.
-    rx_pending: list[tuple[can.Message, int]] = []
+    rx_pending: list[tuple[can.Message, int, bool]] = []  # frame, tick, the bench's own
     try:
         for k in range(n):
             if stop.is_set():
@@ -195,8 +197,10 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
             tx = node.tx_frames(k)
             for msg in tx:
                 _send(bus, msg)
-            for msg, k_rx in rx_pending:
-                log.rx(msg, k_rx)
+            if sent is not None:
+                sent(tx, k)
+            for msg, k_rx, own in rx_pending:
+                log.rx(msg, k_rx, own)
             rx_pending.clear()
             for msg in tx:
                 log.tx(msg, k)
@@ -213,13 +217,14 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
                     msg = bus.recv(timeout=min(left, RECV_SLICE_S))
                     if msg is None:
                         continue
-                    rx_pending.append((msg, k))
-                    if node.on_frame(msg, k):
+                    done = node.on_frame(msg, k)
+                    rx_pending.append((msg, k, node.last_rx_own))
+                    if done:
                         break
             else:
                 while (msg := bus.recv(timeout=0.0)) is not None:
-                    rx_pending.append((msg, k))
                     node.on_frame(msg, k)
+                    rx_pending.append((msg, k, node.last_rx_own))
             node.integrate(k)
             st.ticks = k + 1
             if silent_left is not None:
@@ -237,8 +242,8 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
     except NodeFailure as exc:
         st.error = str(exc)
     finally:
-        for msg, k_rx in rx_pending:
-            log.rx(msg, k_rx)
+        for msg, k_rx, own in rx_pending:
+            log.rx(msg, k_rx, own)
         st.wall_s = (time.monotonic_ns() - t_start) / 1e9
     return st
 
@@ -273,20 +278,22 @@ def run_ecu_lockstep(node: EcuNode, bus: can.BusABC, stop: threading.Event, star
     try:
         while not stop.is_set() and not node.stopped and st.ticks < n_ticks:
             msg = bus.recv(timeout=RECV_SLICE_S)
-            if msg is None:
-                if time.monotonic() - last_sync > LOCKSTEP_GUARD_S:
-                    st.lockstep_lost_at_tick = node.tick_count
-                    st.error = (f"no BENCH_SYNC for {LOCKSTEP_GUARD_S:g} s after tick "
-                                f"{node.tick_count}: the plant is stopped or gone")
-                    break
-                continue
-            t0 = time.perf_counter_ns()
-            is_sync = node.on_frame(msg)
-            rx_ns += time.perf_counter_ns() - t0
-            if is_sync:
-                last_sync = time.monotonic()
-                _ecu_tick(node, bus, st, rx_ns, wdg)
-                rx_ns = 0
+            if msg is not None:
+                t0 = time.perf_counter_ns()
+                is_sync = node.on_frame(msg)
+                rx_ns += time.perf_counter_ns() - t0
+                if is_sync:
+                    last_sync = time.monotonic()
+                    _ecu_tick(node, bus, st, rx_ns, wdg)
+                    rx_ns = 0
+                    continue
+            # The guard runs on every other frame too, not only on silence: a third member's
+            # stream of frames must not keep a lockstep alive whose plant has stopped.
+            if time.monotonic() - last_sync > LOCKSTEP_GUARD_S:
+                st.lockstep_lost_at_tick = node.tick_count
+                st.error = (f"no accepted BENCH_SYNC for {LOCKSTEP_GUARD_S:g} s after tick "
+                            f"{node.tick_count}: the plant is stopped or gone")
+                break
     except NodeFailure as exc:
         st.error = str(exc)
     st.wall_s = (time.perf_counter_ns() - t_start) / 1e9

@@ -4,6 +4,11 @@
 task watchdog; ``run_plant_node`` builds the plant (bench + node), records every frame it sends
 or receives in ``frames.log`` and the per-tick trace in ``trace.npz``. Each writes its report
 atomically, also when its loop ended with an error or a stop request.
+
+In lockstep the plant process also runs a :class:`ShadowReceiver`: the ECU's COM receive once
+more, fed only the frames the plant sent, at the ticks the ECU processes them. What it counts
+(conflicts, resynchronisations) is what the bench's own frames (its faults included) explain;
+anything more that the ECU reports came from someone else on the bus (``hil.results``).
 """
 
 from __future__ import annotations
@@ -20,9 +25,10 @@ from pathlib import Path
 import can
 import numpy as np
 
+from canlayer.com import ComRx
 from canlayer.framelog import FrameLog
 from canlayer.timebase import TICK_S
-from firmware.node import make_ecu
+from firmware.node import build_com_rx, make_ecu
 from hil.config import RunConfig, n_ticks
 from hil.drivers import (
     StartClock,
@@ -31,7 +37,7 @@ from hil.drivers import (
     run_ecu_realtime,
     run_plant,
 )
-from plant_emulator.faults import ecu_stop_tick
+from plant_emulator.faults import ecu_stop_tick, frame_faults
 from plant_emulator.node import PlantNode
 
 WATCHDOG_S = 1.0  # a firmware tick that has not returned after this long has hung
@@ -77,6 +83,33 @@ def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: 
     return report
 
 
+class ShadowReceiver:
+    """The ECU's COM receive (same messages, timeouts and checks), fed the plant's own frames
+    of each tick and processed at that tick, as the lockstep ECU does (lockstep only: in
+    realtime the ECU's tick of a frame depends on the clock). Its conflict and resync counts
+    are those a receiver of the bench's traffic alone shows.
+
+    Without a frame fault in the plan (``frame_faults``) the bench's stream has neither, so the
+    shadow is not fed at all (``needed`` False): it costs a COM receive per tick otherwise."""
+
+    def __init__(self, cfg: RunConfig) -> None:
+        target = cfg.get_target()
+        cal = target.ecu.build_calibration(cfg.calibration_overrides(target))
+        self.rx: ComRx = build_com_rx(target.bus_spec(), target.ecu.node, target.ecu.signal_map,
+                                      cal.rx_timeout_periods)
+        self.needed = bool(frame_faults(cfg.parsed_faults(target)))
+
+    def __call__(self, frames: Sequence[can.Message], k: int) -> None:
+        rx = self.rx
+        for msg in frames:
+            if msg.arbitration_id in rx.by_id:
+                rx.push(msg.arbitration_id, bytes(msg.data))
+        rx.process(k)
+
+    def report(self) -> dict:
+        return {"rx_conflicts": self.rx.conflicts(), "rx_resyncs": self.rx.resyncs()}
+
+
 def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: StartClock,
                    setpoints: Sequence[float], ready: Callable[[], None] | None = None,
                    progress: Callable[[int, int], None] | None = None) -> dict:
@@ -89,16 +122,19 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
                      trace_dir=rundir / "trace.parts")
     log = FrameLog(rundir / "frames.log", cfg.channel or "hil0", cfg.lockstep,
                    frozenset(spec.by_id))
+    shadow = ShadowReceiver(cfg) if cfg.lockstep else None
     if ready is not None:
         ready()
     try:
-        st = run_plant(node, bus, log, cfg.lockstep, stop, start, progress, ecu_stop_tick(faults))
+        st = run_plant(node, bus, log, cfg.lockstep, stop, start, progress, ecu_stop_tick(faults),
+                       shadow if shadow is not None and shadow.needed else None)
     finally:
         log.close()
         node.trace.close(rundir / "trace.npz")
     busload = log.meter.result() if log.meter.n else None
     report = {"plant": node.report(), "loop": st.summary(), "frames_logged": log.count,
               "foreign_frames": log.foreign, "bus_load_measured": busload, "error": st.error,
+              "shadow": shadow.report() if shadow is not None else None,
               "peak_rss_mb": peak_rss_mb(),
               "interrupted": stop.is_set() and st.ticks < node.n_ticks}
     write_json(rundir / PLANT_REPORT, report)

@@ -55,6 +55,35 @@ def read_report(path: Path) -> dict:
     return json.loads(path.read_text())
 
 
+def second_sender_frames(ecu: Mapping, plant: Mapping) -> int | None:
+    """Frames that only a second sender on the bus explains, from the two node reports (None:
+    no shadow receiver, i.e. not lockstep).
+
+    A receiver's *conflicts* (a repeated counter with other content than the accepted frame)
+    and *resyncs* (a move to another counter sequence) beyond those of the plant's shadow
+    receiver, which saw the bench's frames alone (their faults included): at the ECU, a resync
+    may also follow a genuine frame lost to an RX FIFO overrun, so as many resyncs as overruns
+    are explained; at the plant none is (the ECU never repeats or skips a counter). Each one
+    means a frame the bench did not send may have been accepted and used first. The same holds
+    for a second sync naming the tick the ECU has just run (``sync_duplicates``): the plant
+    sends one per tick, so either the ECU ticked on a forged one first or someone copied it."""
+    shadow = plant.get("shadow")
+    if shadow is None:
+        return None
+    e, p = ecu["ecu"], plant["plant"]
+    n = max(0, e.get("rx_conflicts", 0) - shadow["rx_conflicts"])
+    n += max(0, e.get("rx_resyncs", 0) - shadow["rx_resyncs"] - e.get("rx_fifo_overruns", 0))
+    return n + e.get("sync_duplicates", 0) + p.get("rx_conflicts", 0) + p.get("rx_resyncs", 0)
+
+
+def second_sender_error(n: int) -> str:
+    return (f"a second sender on the bus: {n} received frame(s) reused the E2E counter of an "
+            "accepted frame with other content, or moved a receiver to another counter "
+            "sequence, which the bench's own frames do not explain (a replay or a forgery); a "
+            "foreign frame may have been used, so this run is not its scenario (see "
+            "rx_conflict_log in metrics.json)")
+
+
 def ecu_states(target: Target, spec: BusSpec) -> dict[str, int]:
     """``{"INIT": 0, "RUN": 1, "LIMP": 2}`` from the DBC's value table of the ECU's state."""
     message, signal = target.ecu.status_state
@@ -67,7 +96,8 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
     plant = read_report(rundir / "plant_report.json")
     values = target.ecu.params.resolve(cfg.calibration_overrides(target))
     own = target.metrics(tr, values, ecu_states(target, spec))
-    e, eloop, ploop = ecu["ecu"], ecu["loop"], plant["loop"]
+    e, eloop, ploop, pp = ecu["ecu"], ecu["loop"], plant["loop"], plant["plant"]
+    shadow = plant.get("shadow") or {}
     sim_s = plant["plant"]["ticks"] * TICK_S
     measured = plant.get("bus_load_measured") or {}
     dbc_load = bus_load_from_dbc(spec, lockstep=cfg.lockstep)
@@ -98,16 +128,31 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         + plant["plant"]["command_rejected_counter"],
         "rx_invalidations": e["rx_invalidations"],
         "sync_rejected": e["sync_rejected"],
+        "sync_rejected_by_kind": {k: e.get(f"sync_rejected_{k}", 0)
+                                  for k in ("crc", "counter", "stale", "filtered")},
         "rx_timeouts": e["rx_timeouts"],
         # frames a CAN controller's acceptance filter drops: foreign ids, 29-bit, RTR, length
         "rx_filtered_ecu": e["rx_filtered_id"] + e["rx_filtered_format"]
         + e["rx_filtered_length"],
         "rx_filtered_ecu_by_kind": {"id": e["rx_filtered_id"], "format": e["rx_filtered_format"],
                                     "length": e["rx_filtered_length"]},
-        "rx_filtered_plant": plant["plant"]["rx_filtered"],
+        "rx_filtered_plant": pp["rx_filtered"],
+        "rx_filtered_plant_by_kind": pp.get("rx_filtered_by_kind"),
+        "tick_end_rejected": pp.get("tick_end_rejected", 0),
         "frames_rejected_by_plant_all": plant["plant"]["rx_rejected_crc"]
         + plant["plant"]["rx_rejected_counter"],
         "rx_fifo_overruns": e["rx_fifo_overruns"],
+        # E2E evidence of a second sender (hil.results.second_sender_frames)
+        "rx_conflicts_ecu": e.get("rx_conflicts", 0),
+        "rx_resyncs_ecu": e.get("rx_resyncs", 0),
+        "rx_conflicts_plant": pp.get("rx_conflicts", 0),
+        "rx_resyncs_plant": pp.get("rx_resyncs", 0),
+        "rx_conflicts_explained": shadow.get("rx_conflicts"),
+        "rx_resyncs_explained": shadow.get("rx_resyncs"),
+        "sync_duplicates": e.get("sync_duplicates", 0),
+        "second_sender_frames": second_sender_frames(ecu, plant),
+        "rx_conflict_log": {"ecu": e.get("rx_conflict_log", []),
+                            "plant": pp.get("rx_conflict_log", [])},
         "tx_saturations": e["tx_saturations"],
         "width_checked": e["width_checked"],
         "width_violations": e["width_violations"],

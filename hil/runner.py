@@ -36,7 +36,14 @@ from hil.nodes import (
     write_json,
 )
 from hil.processes import ChildError, Children
-from hil.results import assemble_metrics, load_trace, read_report, write_plot
+from hil.results import (
+    assemble_metrics,
+    load_trace,
+    read_report,
+    second_sender_error,
+    second_sender_frames,
+    write_plot,
+)
 from hil.targets import Target
 from plant_emulator.faults import ecu_stop_tick
 
@@ -174,6 +181,11 @@ def _failure(cfg: RunConfig, rundir: Path, stopped: bool, reason: str | None,
                 "alone, or it ended early)")
     if ecu is None:
         return "ecu_report.json missing: the ECU process did not finish"
+    # A run whose receivers show a second sender is not a clean run, even if both nodes ended
+    # well: the trace may hold the effect of a forged frame (see second_sender_frames).
+    n_foreign = second_sender_frames(ecu, plant)
+    if n_foreign:
+        return second_sender_error(n_foreign)
     return None
 
 

@@ -38,6 +38,8 @@ GENERIC_FAULTS: dict[str, str | None] = {
     "ecu-hang": None,
 }
 ECU_SIDE_FAULTS = ("ecu-stop", "ecu-hang")
+FRAME_FAULTS = ("sensor-drop", "crc-corrupt", "counter-repeat", "counter-repeat-every",
+                "plant-stop")  # the ones that change the plant's frames (a target's act on physics)
 WHOLE_NUMBER_UNITS = ("N", "MS")
 
 _SPEC = re.compile(r"^(?P<kind>[a-z0-9-]+)(?::(?P<value>[^@]+))?@(?P<at>.+)$")
@@ -104,6 +106,11 @@ def ecu_stop_tick(faults: Iterable[Fault], kind: str = "ecu-stop") -> int | None
     """The first tick of an ECU-side fault (``ecu-stop`` or ``ecu-hang``), or None."""
     ticks = [f.at_tick for f in faults if f.kind == kind]
     return min(ticks) if ticks else None
+
+
+def frame_faults(faults: Iterable[Fault]) -> list[Fault]:
+    """The faults that change the plant's frames (drop, corrupt, repeat a counter, silence)."""
+    return [f for f in faults if f.kind in FRAME_FAULTS]
 
 
 @dataclass

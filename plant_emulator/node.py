@@ -30,8 +30,9 @@ import can
 import numpy as np
 
 from canlayer.com import ComRx, ComTx, RxMessage, TxMessage
-from canlayer.dbc import BusSpec, DbcError
+from canlayer.dbc import BusSpec, DbcError, SyncTick
 from canlayer.e2e import COUNTER_MASK
+from canlayer.rxaudit import ConflictLog
 from plant_emulator.faults import Fault, FaultPlan
 from plant_emulator.trace import TraceWriter
 
@@ -89,8 +90,10 @@ class PlantNode:
                 raise DbcError(f"{m.name}: a plant message without GenMsgCycleTime")
             txs.append(TxMessage(m.layout, m.e2e, m.cycle_ticks, None, m.tick_end))
         self.tx = ComTx(txs)
+        sync_spec = next((m for m in spec.tx_order(played) if BENCH_NODE in m.senders), None)
         self._sync = next((t for t, m in zip(txs, spec.tx_order(played), strict=True)
                            if BENCH_NODE in m.senders), None)
+        self._sync_tick = SyncTick(sync_spec) if sync_spec is not None else None
         rx_specs = spec.received_by(definition.nodes)
         self.rx = ComRx([RxMessage(m.layout, m.e2e,
                                    (m.cycle_ticks or 0) * PLANT_RX_TIMEOUT_PERIODS)
@@ -111,6 +114,11 @@ class PlantNode:
         self.sent = 0
         self.received = 0
         self.tick_end_rejected = 0
+        self.last_rx_own = False  # the last received frame is the bench's own traffic
+        self._rx_ids = frozenset(self.rx.by_id)
+        self.known_ids = frozenset(spec.by_id)
+        self._tx_ids = frozenset(m.layout.frame_id for m in txs)
+        self.conflicts = ConflictLog(self.rx)  # a second sender on the ECU's ids (report)
         columns = ("t_ms", "ecu_state", "act_fresh") + tuple(bench.trace_columns)
         self.trace = TraceWriter(columns, trace_dir)
         self.ticks_done = 0
@@ -119,7 +127,9 @@ class PlantNode:
     def _frame(self, m: TxMessage, k: int) -> bytearray | None:
         """The data of message ``m`` in tick ``k``, with the fault plan applied (None: not sent)."""
         if m is self._sync:
-            return self.tx.encode(m, [0] * len(m.layout.names))  # header only: counter, CRC
+            assert self._sync_tick is not None
+            # the sync names its tick (counter = low byte): a replayed one is stale to the ECU
+            return self.tx.encode(m, self._sync_tick.values(k), counter=k & COUNTER_MASK)
         plan = self.plan
         if plan.silent:
             return None
@@ -165,12 +175,23 @@ class PlantNode:
         self.received += 1
         fid = msg.arbitration_id
         m = self.rx.receive(fid, bytes(msg.data), k, msg.is_extended_id, msg.is_remote_frame)
+        self.last_rx_own = m is not None or self._unsupervised(msg)
         if m is not None:
             self._accepted(m, k)
             return m is self._awaited_rx
         if fid == self.awaited.frame_id and not msg.is_extended_id:
             self.tick_end_rejected += 1
+        if fid in self._rx_ids:
+            self.conflicts.poll(k)
         return False
+
+    def _unsupervised(self, msg: can.Message) -> bool:
+        """A frame of the bus's other nodes that the plant does not receive (none on the ETB
+        bus): nothing checks it here, so it counts as traffic. Frames of the plant's own ids can
+        only come from someone else, and every other rejected frame is foreign."""
+        fid = msg.arbitration_id
+        return (not msg.is_extended_id and not msg.is_remote_frame and fid in self.known_ids
+                and fid not in self._rx_ids and fid not in self._tx_ids)
 
     def _accepted(self, m: RxMessage, k: int) -> None:
         values = m.values
@@ -211,4 +232,9 @@ class PlantNode:
             "rx_rejected_crc": self.rx.rejected_crc(),
             "rx_rejected_counter": self.rx.rejected_counter(),
             "rx_filtered": self.rx.filtered(),
+            "rx_filtered_by_kind": {"id": self.rx.filtered_id, "format": self.rx.filtered_format,
+                                    "length": self.rx.filtered_length},
+            "rx_conflicts": self.rx.conflicts(),
+            "rx_resyncs": self.rx.resyncs(),
+            "rx_conflict_log": self.conflicts.entries,
         }

@@ -394,7 +394,7 @@ def test_only_an_accepted_bench_sync_ticks_the_ecu() -> None:
     deliver(good)
     assert b.node.tick_count == 1
     deliver(b.bus.frame("BENCH_SYNC", corrupt=True))
-    deliver(good)  # a replay of the last sync: repeated counter
+    deliver(good)  # a replay of the last sync: it names tick 0 (stale, a counter rejection)
     deliver(can.Message(arbitration_id=sync.frame_id, data=bytes(good.data) + b"\x00",
                         is_extended_id=False))
     deliver(can.Message(arbitration_id=sync.frame_id, is_remote_frame=True, dlc=3,
@@ -403,6 +403,30 @@ def test_only_an_accepted_bench_sync_ticks_the_ecu() -> None:
     rep = b.node.report()
     assert (rep["sync_rejected"], rep["sync_rejected_crc"], rep["sync_rejected_counter"]) == (
         4, 1, 1)
-    deliver(b.bus.frame("BENCH_SYNC"))  # the counter the corrupted one carried: in the window
+    deliver(b.bus.frame("BENCH_SYNC"))  # names tick 2: one ahead of the ECU, stale too
+    assert b.node.tick_count == 1
+    deliver(b.bus.frame("BENCH_SYNC", counter=1))  # tick 1's sync intact: in the E2E window
     assert b.node.tick_count == 2
     assert b.app.com.rejected() == 0  # the sync is not one of COM's messages
+    assert b.node.report()["sync_rejected_stale"] == 2
+
+
+def test_a_sync_replayed_from_256_ticks_earlier_is_stale() -> None:
+    """The 8-bit counter repeats every 256 ticks and BENCH_SYNC has no other changing content,
+    so without the tick byte the sync of tick k - 256 is bit for bit the sync of tick k. It
+    names its own tick (``SyncTickHigh``): refused as stale, before the E2E check, so the
+    genuine sync after it still ticks the ECU."""
+    b = EcuBench()
+    syncs = []
+    for k in range(260):
+        msg = b.bus.frame("BENCH_SYNC", counter=k & 0xFF, SyncTickHigh=k >> 8)
+        syncs.append(msg)
+        assert b.node.on_frame(msg) is True
+        b.node.tick()
+    replay = syncs[260 - 256]  # counter 4: the next one's
+    assert bytes(replay.data)[2] == 260 & 0xFF
+    assert b.node.on_frame(replay) is False
+    rep = b.node.report()
+    assert (rep["sync_rejected"], rep["sync_rejected_stale"]) == (1, 1)
+    assert b.node.sync_e2e.last_counter == 259 & 0xFF  # the E2E state did not move
+    assert b.node.on_frame(b.bus.frame("BENCH_SYNC", counter=260 & 0xFF, SyncTickHigh=1))

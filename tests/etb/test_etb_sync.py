@@ -78,8 +78,8 @@ def test_ecu_lockstep_driver_ticks_only_on_accepted_syncs() -> None:
         actuation()
         assert node.tick_count == 1
         bench_bus.send(tester.frame("BENCH_SYNC", corrupt=True))
-        bench_bus.send(good)  # replayed: repeated counter
-        bench_bus.send(tester.frame("BENCH_SYNC"))
+        bench_bus.send(good)  # replayed: it names tick 0 (stale)
+        bench_bus.send(tester.frame("BENCH_SYNC", counter=1))  # tick 1's, intact
         actuation()
         assert node.tick_count == 2
         assert node.sync_rejected == 2
@@ -97,7 +97,8 @@ def test_a_rejected_sync_is_not_a_tick_and_is_reported(corrupt: bool) -> None:
     tester = BusTester(node.spec)
     first = tester.frame("BENCH_SYNC")
     assert node.on_frame(first) is True
-    again = tester.frame("BENCH_SYNC", corrupt=True) if corrupt else first
+    # the same tick's sync (no tick ran): corrupted, or again (a repeated counter)
+    again = tester.frame("BENCH_SYNC", counter=0, corrupt=True) if corrupt else first
     assert node.on_frame(again) is False
     assert node.tick_count == 0  # on_frame never ticks by itself
     rep = node.report()

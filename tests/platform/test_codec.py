@@ -8,7 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import crccheck  # cantools' own CRC library (a dependency of cantools)
 import pytest
 from cantools.autosar.end_to_end import check_profile5_crc
 from ecubench import etb_spec
@@ -115,28 +114,14 @@ def test_protected_frames_pass_cantools_e2e_check(name: str, data: st.DataObject
     counter = data.draw(st.integers(0, COUNTER_MASK))
     frame = m.encode(values, counter)
     assert m.e2e is not None
-    if m.length >= 4:
-        assert check_profile5_crc(bytes(frame), m.e2e.data_id) is True
-    else:
-        # cantools refuses payloads under 4 bytes (returns None); BENCH_SYNC is the 3-byte
-        # header alone, so check it with cantools' computation on its own CRC library.
-        assert m.name == "BENCH_SYNC"
-        assert check_profile5_crc(bytes(frame), m.e2e.data_id) is None
-        assert frame[0] | frame[1] << 8 == _cantools_profile5_crc(bytes(frame), m.e2e.data_id)
+    assert m.length >= 4  # cantools checks profile 5 from 4 bytes on (BENCH_SYNC has 4 now)
+    assert check_profile5_crc(bytes(frame), m.e2e.data_id) is True
     assert e2e_check(E2ERxState(), frame, m.e2e) == E2E_OK
     decoded = m.layout.unpack(frame)
     assert decoded[m.counter_index] == counter
     for i, v in enumerate(values):
         if i not in (m.crc_index, m.counter_index):
             assert decoded[i] == v
-
-
-def _cantools_profile5_crc(payload: bytes, data_id: int) -> int:
-    """``cantools.autosar.end_to_end.compute_profile5_crc`` without its 4-byte minimum."""
-    crc = crccheck.crc.Crc16Autosar().calc(payload[2:], initvalue=0xFFFF)
-    crc = crccheck.crc.Crc16Autosar().calc(bytearray([data_id & 0xFF]), initvalue=crc)
-    return int(crccheck.crc.Crc16Autosar().calc(bytearray([(data_id >> 8) & 0xFF]),
-                                                initvalue=crc))
 
 
 def test_every_protected_message_has_the_profile5_header() -> None:

@@ -140,19 +140,22 @@ def test_invalid_clears_only_after_the_bucket_has_drained() -> None:
     assert not any(s.run(["good"] * 50))
 
 
-def test_replays_every_second_frame_invalidate_within_the_timeout() -> None:
-    """Old frames replayed in between: each replay is a wrong sequence and the genuine frame
-    after it too (resynchronisation), so every frame is rejected."""
+def test_replays_every_second_frame_cost_only_themselves_and_still_invalidate() -> None:
+    """Old frames replayed in between: each replay is a wrong sequence, but the genuine frame
+    after it is still accepted (the receiver does not follow a lone out-of-sequence counter), so
+    half the frames are rejected: the bucket gains 2 per tick and is full at the 15th."""
     s = _warm()
     old = [bytes(SENSORS.encode([0, 0, 1392, 2703, 0], c)) for c in range(256)]
     rng = random.Random(3)
     ticks = 0
-    while not s.box.invalid and ticks < 12:  # per tick: a replay, then the genuine frame
+    while not s.box.invalid and ticks < 40:  # per tick: a replay, then the genuine frame
         s.rx.push(SENSORS.frame_id, old[(s.counter + rng.randrange(10, 200)) & COUNTER_MASK])
         s.frame("good")
         ticks += 1
-    assert s.box.invalid and ticks == 5, ticks  # 2 rejections per tick: 30 after 5 ticks
-    assert s.box.e2e_state.n_ok == 5  # the warm-up only
+    assert s.box.invalid and ticks == 15, ticks
+    st = s.box.e2e_state
+    assert (st.n_ok, st.n_wrong_sequence, st.n_resync) == (5 + 15, 15, 0)
+    assert s.rx.resyncs() == 0 and s.rx.conflicts() == 0
 
 
 def test_the_bucket_and_the_timeout_are_separate() -> None:

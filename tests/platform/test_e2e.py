@@ -191,7 +191,7 @@ def test_the_window_is_one_plus_the_crc_errors_seen() -> None:
     assert _check(state, _frame(42)) == E2E_OK  # delta 2 <= 1 + 2: fewer lost than allowed
     assert _check(state, _bad(43)) == E2E_BAD_CRC
     assert _check(state, _frame(46)) == E2E_WRONGSEQUENCE  # delta 4 > 1 + 1
-    assert state.last_counter == 46
+    assert (state.last_counter, state.candidate) == (42, 46)  # remembered, not followed yet
 
 
 def test_a_burst_longer_than_the_cap_costs_one_more_frame_then_resynchronises() -> None:
@@ -202,21 +202,22 @@ def test_a_burst_longer_than_the_cap_costs_one_more_frame_then_resynchronises() 
         assert _check(state, _bad(101 + i)) == E2E_BAD_CRC
     assert state.lost == LOST_CAP  # saturates
     assert _check(state, _frame(101 + n_bad)) == E2E_WRONGSEQUENCE
-    assert state.last_counter == 101 + n_bad  # resynchronised on it
-    assert _check(state, _frame(102 + n_bad)) == E2E_OK
+    assert (state.last_counter, state.candidate) == (100, 101 + n_bad)
+    assert _check(state, _frame(102 + n_bad)) == E2E_OK  # continues the candidate: resync
     assert (state.n_bad_crc, state.n_wrong_sequence, state.n_ok) == (n_bad, 1, 2)
+    assert (state.last_counter, state.candidate, state.n_resync) == (102 + n_bad, -1, 1)
 
 
 def test_a_gap_without_crc_errors_is_a_wrong_sequence_then_resynchronised() -> None:
     state = E2ERxState()
     assert _check(state, _frame(254)) == E2E_OK
     assert _check(state, _frame(1)) == E2E_WRONGSEQUENCE  # 255 and 0 lost unseen
-    assert state.last_counter == 1
+    assert state.candidate == 1
     assert _check(state, _frame(2)) == E2E_OK
-    assert (state.n_ok, state.n_wrong_sequence) == (2, 1)
+    assert (state.n_ok, state.n_wrong_sequence, state.n_resync) == (2, 1, 1)
 
 
-def test_a_repeat_keeps_the_window_a_wrong_sequence_closes_it() -> None:
+def test_a_repeat_and_a_wrong_sequence_keep_the_window_of_the_sequence() -> None:
     state = E2ERxState()
     assert _check(state, _frame(5)) == E2E_OK
     assert _check(state, _bad(6)) == E2E_BAD_CRC
@@ -224,22 +225,65 @@ def test_a_repeat_keeps_the_window_a_wrong_sequence_closes_it() -> None:
     assert state.lost == 1
     assert _check(state, _frame(7)) == E2E_OK  # frame 6 lost to its CRC
     assert _check(state, _bad(8)) == E2E_BAD_CRC
-    assert _check(state, _frame(200)) == E2E_WRONGSEQUENCE
-    assert state.lost == 0
-    assert _check(state, _frame(202)) == E2E_WRONGSEQUENCE  # no CRC error since 200
+    assert _check(state, _frame(200)) == E2E_WRONGSEQUENCE  # a foreign frame in between
+    assert state.lost == 1  # frame 8's loss still explains the gap to 9
+    assert _check(state, _frame(202)) == E2E_WRONGSEQUENCE  # continues neither 7 nor 200
+    assert _check(state, _frame(9)) == E2E_OK  # the sequence goes on as if nothing happened
+    assert (state.n_ok_some_lost, state.n_resync) == (2, 0)
+
+
+def test_a_lone_foreign_frame_costs_only_itself() -> None:
+    """The weak point of storing the counter of a wrong sequence (AUTOSAR P05): one injected or
+    replayed CRC-valid frame made the genuine frame after it a wrong sequence too."""
+    state = E2ERxState()
+    for k in range(10, 20):
+        assert _check(state, _frame(k)) == E2E_OK
+        assert _check(state, _frame((k + 77) & 0xFF)) == E2E_WRONGSEQUENCE  # foreign
+    assert (state.n_ok, state.n_wrong_sequence, state.n_resync) == (10, 10, 0)
+    assert state.last_counter == 19
+
+
+def test_a_foreign_pair_with_consecutive_counters_resynchronises_and_is_counted() -> None:
+    """What the candidate rule cannot stop: two foreign frames that continue each other look
+    like a sender that jumped. It is counted (``n_resync``); the genuine sender then takes the
+    sequence back the same way."""
+    state = E2ERxState()
+    assert _check(state, _frame(10)) == E2E_OK
+    assert _check(state, _frame(100)) == E2E_WRONGSEQUENCE
+    assert _check(state, _frame(101)) == E2E_OK  # the foreign pair is followed
+    assert _check(state, _frame(11)) == E2E_WRONGSEQUENCE
+    assert _check(state, _frame(12)) == E2E_OK
+    assert state.n_resync == 2
+
+
+def test_a_repeated_counter_with_other_content_is_a_conflict() -> None:
+    state = E2ERxState()
+    first = _frame(30)
+    assert _check(state, first) == E2E_OK
+    assert _check(state, first) == E2E_REPEATED  # the same frame again: a duplicate
+    assert state.n_conflict == 0
+    other = _frame(30, body=b"\x00\x00\x00\x00\x01")
+    assert _check(state, other) == E2E_REPEATED
+    assert (state.n_repeated, state.n_conflict) == (2, 1)
+    assert state.conflict_crc == other[0] | other[1] << 8
+    assert state.last_crc == first[0] | first[1] << 8  # the accepted one is kept
 
 
 def test_counts_saturate_at_u16_max() -> None:
     state = E2ERxState()
-    state.n_ok = state.n_bad_crc = state.n_repeated = state.n_wrong_sequence = 65534
+    state.n_ok = state.n_bad_crc = state.n_repeated = state.n_wrong_sequence = 65533
+    state.n_conflict = state.n_resync = 65534
     for _ in range(3):
         e2e_reset(state)
         assert _check(state, _frame(0)) == E2E_OK
         assert _check(state, _frame(0)) == E2E_REPEATED
         assert _check(state, _frame(5)) == E2E_WRONGSEQUENCE
+        assert _check(state, _frame(6)) == E2E_OK  # resync
+        assert _check(state, _frame(6, body=b"\x01" * 5)) == E2E_REPEATED  # conflict
         assert _check(state, b"\x00\x00\x00") == E2E_BAD_CRC
     assert (state.n_ok, state.n_bad_crc, state.n_repeated,
             state.n_wrong_sequence) == (65535,) * 4
+    assert (state.n_conflict, state.n_resync) == (65535,) * 2
 
 
 # ------------------------------------------------------------------------------ measured

@@ -66,7 +66,7 @@ def test_a_stopped_node_ends_the_run_with_an_error(tmp_path: Path, role: str) ->
     else:
         # found by the ECU (no sync for the guard time) or by the runner (no heartbeat)
         assert ("the plant made no progress" in lines[0]
-                or "no BENCH_SYNC" in lines[0] and "the plant is stopped" in lines[0]), lines
+                or "BENCH_SYNC for" in lines[0] and "the plant is stopped" in lines[0]), lines
         assert took < min(STALL_S, LOCKSTEP_GUARD_S) + BOUND_S
     assert "partial results in" in lines[0]
     assert_clean_exit(err, list(kids.values()), tmp_path / "can")
