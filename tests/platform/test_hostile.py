@@ -31,7 +31,9 @@ from __future__ import annotations
 import json
 import math
 import random
+import threading
 import time
+import uuid
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -41,9 +43,13 @@ import can
 import numpy as np
 import pytest
 from clihelp import assert_clean_exit, env, error_lines, start_hil, wait_running
+from hilrun import run_scenario
 
 from canlayer.dbc import SyncTick
 from canlayer.transport.unixcan import UnixCanBus
+from firmware.etb import ECU
+from firmware.node import make_ecu
+from hil.drivers import run_ecu_lockstep
 from hil.targets import get_target
 
 SPEC = get_target("etb").bus_spec()
@@ -433,7 +439,8 @@ def test_replayed_frames_are_accepted_at_most_as_an_8_bit_counter_allows(
     log = m["rx_conflict_log"]["ecu"] + m["rx_conflict_log"]["plant"]
     n_conflicts = m["rx_conflicts_ecu"] + m["rx_conflicts_plant"]
     assert len(log) == n_conflicts and all(e["n"] == 1 for e in log)  # every one resolved
-    accepted = sum((e["id"], e["counter"], e["accepted_crc"]) in replayed for e in log)
+    harmful = [e for e in log if (e["id"], e["counter"], e["accepted_crc"]) in replayed]
+    accepted = len(harmful)
     resyncs = m["rx_resyncs_ecu"] + m["rx_resyncs_plant"]
     assert m["sync_duplicates"] == 0
     n_can_pass = len(intr.sent) - per_id[SYNC.frame_id]
@@ -451,6 +458,11 @@ def test_replayed_frames_are_accepted_at_most_as_an_8_bit_counter_allows(
     if accepted + resyncs == 0:  # every replay was refused: it changed nothing
         assert trace_equal(r, clean), first_difference(r, clean)
         assert_log_is_clean_plus_foreign(r, clean, intr.sent)
+    elif resyncs == 0:
+        # the refused ones changed nothing: identical until the tick before the first accepted
+        # replay's twin showed up (the replay was used in that tick at the earliest)
+        upto = min(e["tick"] for e in harmful) - 1
+        assert trace_equal(r, clean, upto=upto), (first_difference(r, clean), upto)
 
 
 # ------------------------------------------------------------------------------ filter
@@ -573,6 +585,51 @@ def test_masquerades_that_pass_e2e_are_reported_and_fail_the_run(tmp_path: Path,
     assert trace_equal(r, clean, upto=k_sensors)
     # the accepted forgery is on the timeline, the genuine frame it displaced is foreign
     assert m["foreign_frames"] == len(intr.sent)
+
+
+def test_a_stream_of_foreign_frames_does_not_keep_a_dead_lockstep_alive() -> None:
+    """The ECU's lockstep guard (no accepted BENCH_SYNC for ``LOCKSTEP_GUARD_S``) runs on every
+    frame, not only when the bus is silent: a third member that keeps sending must not hide a
+    plant that has stopped. No plant here at all, only the member: the ECU driver must end,
+    with the lockstep lost at tick 0."""
+    node = make_ecu(ECU, SPEC)
+    channel = f"guard-{uuid.uuid4().hex}"
+    ecu_bus = can.Bus(interface="virtual", channel=channel)
+    member = can.Bus(interface="virtual", channel=channel)
+    stop = threading.Event()
+    result = {}
+    worker = threading.Thread(
+        target=lambda: result.update(st=run_ecu_lockstep(node, ecu_bus, stop, lambda: 0, 100)),
+        daemon=True)
+    worker.start()
+    rng = random.Random(68)
+    give_up = time.monotonic() + 60.0  # a backstop for the broken case, not a timing bound
+    try:
+        while worker.is_alive() and time.monotonic() < give_up:
+            member.send(can.Message(arbitration_id=SENSORS.frame_id, data=rng.randbytes(8),
+                                    is_extended_id=False))
+            time.sleep(0.002)  # far more often than the driver's 0.1 s receive slices
+    finally:
+        stop.set()
+        worker.join(timeout=10.0)
+        ecu_bus.shutdown()
+        member.shutdown()
+    st = result["st"]
+    assert st.error is not None and "no accepted BENCH_SYNC" in st.error, st.error
+    assert (st.lockstep_lost_at_tick, st.ticks) == (0, 0)
+    assert len(node.rx.fifo) + node.rx.fifo_overruns > 100  # it did receive the stream
+
+
+def test_the_bench_s_own_frame_faults_are_not_a_second_sender(tmp_path: Path) -> None:
+    """The plant's own faults make the ECU resynchronise (a CRC burst longer than LOST_CAP) and
+    see conflicts (a repeated counter with new data): the plant's shadow of the ECU's receive
+    sees the same, so nothing is left to blame on a second sender and the run passes."""
+    m, _ = run_scenario(tmp_path / "f", profile="sine", duration_s=1.6, seed=3,
+                        faults=["crc-corrupt:8@0.5", "counter-repeat:3@1.1"])
+    assert m["error"] is None and m["final_state"] == "RUN" and m["dtcs"] == []
+    assert (m["rx_resyncs_ecu"], m["rx_conflicts_ecu"]) == (1, 3)
+    assert (m["rx_resyncs_explained"], m["rx_conflicts_explained"]) == (1, 3)
+    assert m["second_sender_frames"] == 0
 
 
 def test_the_intruder_sees_what_a_member_sees() -> None:
