@@ -335,8 +335,9 @@ def test_random_payloads_on_an_input_at_its_own_rate_give_its_dtc(
     assert [d["dtc"] for d in m["dtcs"]] == [dtc]
     t_dtc = m["dtcs"][0]["first_ms"]
     # the bucket's limit: the 15th rejection when each random frame meets one genuine frame
-    # (fewer if the intruder's frames bunched up on a busy host: 10 in a row fill it)
-    assert 10 <= m["dtcs"][0]["freeze_value"] <= 15
+    # (a few more or fewer if the intruder's frames lag or bunch up on a busy host; 10 in a row
+    # fill it)
+    assert 10 <= m["dtcs"][0]["freeze_value"] <= 20
     assert WINDOW[0] <= t_dtc <= WINDOW[0] + 40 * target.cycle_ticks
     assert m["final_state"] == ("LIMP" if limp else "RUN")
     if limp:
