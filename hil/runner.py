@@ -9,6 +9,11 @@ when a node ends early or fails, or at the scenario's overall deadline; a run in
 Ctrl-C or SIGTERM stops the nodes, waits for their results and the frame log, and says so. In
 every case the partial results are written (``metrics.json`` carries ``error``).
 
+A lockstep run whose receivers show evidence of a second sender on the bus (E2E conflicts or
+resynchronisations the bench's own frames do not explain, a second sync for a tick already run:
+``hil.results.second_sender_frames``) has failed too, even if both nodes ended well: a foreign
+frame may have been used, so its trace is not the scenario's.
+
 Exit statuses of ``hil run``: 0 done, 1 the run failed (:class:`RunFailed`), 2 bad input
 (:class:`RunError`), 130 interrupted (:class:`RunInterrupted`).
 """
