@@ -9,6 +9,11 @@ when a node ends early or fails, or at the scenario's overall deadline; a run in
 Ctrl-C or SIGTERM stops the nodes, waits for their results and the frame log, and says so. In
 every case the partial results are written (``metrics.json`` carries ``error``).
 
+A lockstep run whose receivers show evidence of a second sender on the bus (E2E conflicts or
+resynchronisations the bench's own frames do not explain, a second sync for a tick already run:
+``hil.results.second_sender_frames``) has failed too, even if both nodes ended well: a foreign
+frame may have been used, so its trace is not the scenario's.
+
 Exit statuses of ``hil run``: 0 done, 1 the run failed (:class:`RunFailed`), 2 bad input
 (:class:`RunError`), 130 interrupted (:class:`RunInterrupted`).
 """
@@ -38,7 +43,14 @@ from hil.nodes import (
     write_json,
 )
 from hil.processes import ChildError, Children
-from hil.results import assemble_metrics, load_trace, read_report, write_plot
+from hil.results import (
+    assemble_metrics,
+    load_trace,
+    read_report,
+    second_sender_error,
+    second_sender_frames,
+    write_plot,
+)
 from hil.targets import Target
 from plant_emulator.faults import ecu_stop_tick
 
@@ -180,6 +192,11 @@ def _failure(cfg: RunConfig, rundir: Path, stopped: bool, reason: str | None,
                 "alone, or it ended early)")
     if ecu is None:
         return "ecu_report.json missing: the ECU process did not finish"
+    # A run whose receivers show a second sender is not a clean run, even if both nodes ended
+    # well: the trace may hold the effect of a forged frame (see second_sender_frames).
+    n_foreign = second_sender_frames(ecu, plant)
+    if n_foreign:
+        return second_sender_error(n_foreign)
     return None
 
 
