@@ -148,9 +148,10 @@ class ComRx:
     def __getitem__(self, name: str) -> RxMessage:
         return self.by_name[name]
 
-    def _accept(self, frame_id: int, data: bytes, extended: bool, remote: bool) -> RxMessage | None:
+    def _accept(self, frame_id: int, data: bytes, extended: bool, remote: bool,
+                error: bool) -> RxMessage | None:
         """The acceptance filter: the message to deliver ``data`` to, or None (counted)."""
-        if extended or remote:
+        if extended or remote or error:
             self.filtered_format = inc_u32(self.filtered_format)
             return None
         m = self.by_id.get(frame_id)
@@ -163,9 +164,9 @@ class ComRx:
         return m
 
     def push(self, frame_id: int, data: bytes, extended: bool = False,
-             remote: bool = False) -> None:
+             remote: bool = False, error: bool = False) -> None:
         """Receive interrupt: filter and queue one frame for the next ``process``."""
-        m = self._accept(frame_id, data, extended, remote)
+        m = self._accept(frame_id, data, extended, remote, error)
         if m is None:
             return
         fifo = self.fifo
@@ -200,9 +201,9 @@ class ComRx:
         self.supervise(tick)
 
     def receive(self, frame_id: int, data: bytes, tick: int, extended: bool = False,
-                remote: bool = False) -> RxMessage | None:
+                remote: bool = False, error: bool = False) -> RxMessage | None:
         """Filter, check and deliver one frame now; returns its message if it was accepted."""
-        m = self._accept(frame_id, data, extended, remote)
+        m = self._accept(frame_id, data, extended, remote, error)
         if m is None or not self._check(m, data, tick):
             return None
         return m

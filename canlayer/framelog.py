@@ -29,9 +29,9 @@ def _frame_time_s(dlc: int, extended: bool) -> float:
 
 class FrameLog:
     """The log writer and the run's measured bus load (a :class:`BusLoadMeter`, constant
-    memory). ``known_ids``: the bus's own 11-bit ids; any other frame is *foreign*: logged as
-    received, counted in ``foreign``, but it neither occupies the modelled lockstep timeline
-    nor counts in the measured load (it is not part of the bench's schedule)."""
+    memory). ``known_ids``: the bus's own 11-bit ids; any other frame (and any error frame) is
+    *foreign*: logged as received, counted in ``foreign``, but it neither occupies the modelled
+    lockstep timeline nor counts in the measured load (it is not part of the bench's schedule)."""
 
     def __init__(self, path: Path | None, channel: str, lockstep: bool,
                  known_ids: frozenset[int] | None = None) -> None:
@@ -46,7 +46,8 @@ class FrameLog:
 
     def _stamp(self, msg: can.Message, k: int, is_rx: bool) -> None:
         own = self.known_ids is None or (
-            msg.arbitration_id in self.known_ids and not msg.is_extended_id)
+            msg.arbitration_id in self.known_ids and not msg.is_extended_id
+            and not msg.is_error_frame)
         if self.lockstep:
             t = max(self._t_free_s, k * TICK_S)
             if own:

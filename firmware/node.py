@@ -158,9 +158,12 @@ class EcuNode:
         """Receive interrupt; returns True for an accepted lockstep tick trigger
         (``BENCH_SYNC``)."""
         fid = msg.arbitration_id
-        if fid == self._sync_id and not msg.is_extended_id:
+        if fid == self._sync_id and not msg.is_extended_id and not msg.is_error_frame:
             return self._sync_ok(msg)
-        self.rx.push(fid, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame)
+        # An error frame's id is its error class (SocketCAN: CAN_ERR_RESTARTED is 0x100, the id
+        # of ETB_SENSORS): the acceptance filter drops it like a remote frame.
+        self.rx.push(fid, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame,
+                     msg.is_error_frame)
         return False
 
     def skip(self, n: int) -> None:

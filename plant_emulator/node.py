@@ -164,11 +164,12 @@ class PlantNode:
         rejects returns False and is counted in ``tick_end_rejected``."""
         self.received += 1
         fid = msg.arbitration_id
-        m = self.rx.receive(fid, bytes(msg.data), k, msg.is_extended_id, msg.is_remote_frame)
+        m = self.rx.receive(fid, bytes(msg.data), k, msg.is_extended_id, msg.is_remote_frame,
+                            msg.is_error_frame)
         if m is not None:
             self._accepted(m, k)
             return m is self._awaited_rx
-        if fid == self.awaited.frame_id and not msg.is_extended_id:
+        if fid == self.awaited.frame_id and not msg.is_extended_id and not msg.is_error_frame:
             self.tick_end_rejected += 1
         return False
 

@@ -272,6 +272,26 @@ def test_a_value_out_of_range_anywhere_reaches_the_safe_state_never_an_exception
     assert b.node.tx["ETB_CONTROL"].binding.saturations >= 1
 
 
+def test_error_frames_are_filtered_even_when_their_class_is_a_control_id() -> None:
+    """SocketCAN gives an error frame the id of its error class: CAN_ERR_TRX is 0x010 (the id of
+    BENCH_SYNC), CAN_ERR_BUSERROR 0x080 (THROTTLE_DEMAND), CAN_ERR_RESTARTED 0x100
+    (ETB_SENSORS). The acceptance filter drops them as it drops remote frames: they neither
+    tick the ECU, nor count as a rejected sync, nor reach E2E and the error bucket."""
+    b = EcuBench()
+    b.to_run(30.0, ticks=40)
+    for m in ("BENCH_SYNC", "THROTTLE_DEMAND", "ETB_SENSORS", "PLANT_AUX"):
+        spec = b.spec[m]
+        for _ in range(20):
+            err = can.Message(arbitration_id=spec.frame_id, is_extended_id=False,
+                              is_error_frame=True, data=bytes(spec.length))
+            assert b.node.on_frame(err) is False
+    b.step(30.0)
+    rep = b.node.report()
+    assert rep["rx_filtered_format"] == 80 and rep["sync_rejected"] == 0
+    assert b.app.com.rejected() == 0 and b.node.rx["ETB_SENSORS"].err_bucket == 0
+    assert b.app.ecu_state == STATE_RUN and b.app.dtc.mask == 0
+
+
 # =========================================================================== E2E validity
 def _repeat(b: EcuBench, message: str) -> int:
     """The counter of the last frame of ``message`` again (a repeat of it)."""
