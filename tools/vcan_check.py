@@ -410,8 +410,13 @@ def check_injections(work: Path, bus: Bus) -> tuple[list[str], int]:
             print(f"  {name}: FAILED: {'; '.join(pre)}")
             continue
         target = name[4:] if name.startswith("e2e-") else None
-        out = check_injected_run(d, work / "run_vcan", frames, bus, target)
-        dump = candump_rows(d / "candump.log")
+        try:
+            out = check_injected_run(d, work / "run_vcan", frames, bus, target)
+            dump = candump_rows(d / "candump.log")
+        except (OSError, ValueError, KeyError) as exc:
+            problems.append(f"{name}: {type(exc).__name__}: {exc}")
+            print(f"  {name}: FAILED: {type(exc).__name__}: {exc}")
+            continue
         logged = json.loads((d / "metrics.json").read_text())["frames_logged"]
         if len(dump) != logged:
             out.problems.append(f"candump saw {len(dump)} frames, the plant logged {logged}")
@@ -429,12 +434,22 @@ def check_injections(work: Path, bus: Bus) -> tuple[list[str], int]:
 
 def check_all(work: Path, target: str = "etb") -> int:
     bus = bus_of(get_target(target))
-    problems = check_clean(work)
-    problems += check_decode(work, bus, REPO / "dbc" / "etb.dbc")
-    problems += check_canplayer(work)
+    problems: list[str] = []
+    n_inconclusive = 0
+    checks = (("clean run", lambda: check_clean(work)),
+              ("decode", lambda: check_decode(work, bus, REPO / "dbc" / "etb.dbc")),
+              ("canplayer", lambda: check_canplayer(work)))
+    for name, check in checks:
+        try:
+            problems += check()
+        except (OSError, ValueError, KeyError, IndexError) as exc:  # a missing or bad output
+            problems.append(f"{name}: {type(exc).__name__}: {exc}")
     print("--- foreign frames injected with cangen/cansend during lockstep runs on vcan0")
-    inj, n_inconclusive = check_injections(work, bus)
-    problems += inj
+    try:
+        inj, n_inconclusive = check_injections(work, bus)
+        problems += inj
+    except (OSError, ValueError, KeyError, IndexError) as exc:
+        problems.append(f"injections: {type(exc).__name__}: {exc}")
     for p in problems:
         print(f"MISMATCH: {p}")
     if n_inconclusive:

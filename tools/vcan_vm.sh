@@ -2,21 +2,30 @@
 # Run the SocketCAN half of the test suite on a real vcan0, for hosts whose kernel has no AF_CAN.
 #
 # Boots Debian's kernel over this host's own root filesystem in a small VM (virtme-ng, software
-# emulation: REFERENCE section 1 found KVM hangs at boot here), and inside it:
+# emulation: REFERENCE section 1 found KVM hangs at boot here), and inside it, in one boot:
 #   1. modprobe vcan; ip link add dev vcan0 type vcan; ip link set up vcan0
 #   2. TEST_SOCKETCAN=1 pytest tests/platform/test_transport.py      (the back-to-back tests on vcan0)
-#   3. hil run etb --transport socketcan (lockstep) with `candump -L vcan0` capturing the bus
-# and then, back on the host, checks that candump saw exactly the frames of the run's own
-# frames.log and that their payloads equal those of the same scenario on the unix transport.
+#   3. hil run etb --transport socketcan (lockstep) with `candump -L vcan0` capturing the bus and
+#      the README's `candump -L vcan0 | cantools decode dbc/etb.dbc` decoding it
+#   4. canplayer -I run_unix/frames.log vcan0=CHANNEL (the unix run's log; CHANNEL its name there)
+#   5. the same lockstep run once per injection run of `tools/vcan_check.py plan` (from the
+#      DBC files): cangen/cansend put random, 29-bit, remote, wrong-length, error and bad-E2E
+#      frames on vcan0 while it goes
+# and then, back on the host, `tools/vcan_check.py check` compares: candump saw exactly the
+# frames of the run's own frames.log, equal to the unix transport's; the decode and the replay;
+# every injected run's trace equals the clean run's (or ends with the injected message's E2E
+# DTC), with every foreign frame counted in its metrics.json.
 #
 #   tools/vcan_vm.sh [--install]      (--install: apt/pip the VM tools first; needs root)
+#   HIL_PYTHON=/path/to/venv/bin/python tools/vcan_vm.sh   (default: this checkout's .venv)
 #
 # Exit status: 0 all passed; 1 a check failed; 3 the VM could not be started here (no tools or
 # no kernel image): nothing was tested, which the caller may treat as a skip.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 repo=$(pwd)
-py="$repo/.venv/bin/python"
+py="${HIL_PYTHON:-$repo/.venv/bin/python}"
+t_start=$(date +%s)
 work=$(mktemp -d /tmp/hil-vcan.XXXXXX)
 trap '[ -n "${KEEP:-}" ] || rm -rf "$work"' EXIT
 
@@ -36,35 +45,99 @@ then
   exit 3
 fi
 
-cat >"$work/inside.sh" <<INSIDE
+# Before the VM: the scenario on the unix transport (the reference, and the log canplayer
+# replays inside) and the injection plan.
+scenario="--profile step --duration 0.6 --seed 4"
+HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb $scenario --transport unix \
+  --channel vcanref --no-plot --out "$work/run_unix" >"$work/run_unix.out" 2>&1 \
+  || { echo "vcan-vm: the unix run failed"; tail -5 "$work/run_unix.out"; exit 1; }
+"$py" tools/vcan_check.py plan "$work/plan.txt" || exit 1
+
+{ printf 'repo=%q work=%q py=%q scenario=%q\n' "$repo" "$work" "$py" "$scenario"
+  cat <<'INSIDE'
 set -u
 cd "$repo"
 echo booted >"$work/booted"
+t0=$(date +%s)
+stamp() { echo "$1 $(( $(date +%s) - t0 )) s" >>"$work/times.txt"; }
 modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 || exit 10
 # unixcan sockets cannot live on the 9p-shared folder: use the guest's own tmpfs
-export HIL_CAN_DIR=\$(mktemp -d /dev/shm/hilcan.XXXXXX)
+export HIL_CAN_DIR=$(mktemp -d /dev/shm/hilcan.XXXXXX)
 export MPLCONFIGDIR="$work/mpl"
 # the 9p-shared /tmp cannot keep unlinked temporary files open (pytest capture needs that)
-export TMPDIR=\$HIL_CAN_DIR
-TEST_SOCKETCAN=1 "$py" -m pytest -q -p no:cacheprovider --basetemp=\$HIL_CAN_DIR/pt tests/platform/test_transport.py \
-  >"$work/pytest.out" 2>&1
-echo \$? >"$work/pytest.rc"
+export TMPDIR=$HIL_CAN_DIR
+export PATH="$(dirname "$py"):$PATH"  # cantools, as the README calls it
+TEST_SOCKETCAN=1 "$py" -m pytest -q -p no:cacheprovider --basetemp=$HIL_CAN_DIR/pt \
+  tests/platform/test_transport.py >"$work/pytest.out" 2>&1
+echo $? >"$work/pytest.rc"
+stamp pytest
+
+# the clean run: candump -L, and the README's candump | cantools decode, beside it
 candump -L vcan0 >"$work/candump.log" 2>&1 &
-dump=\$!
+dump=$!
+( candump -L vcan0 & echo $! >"$work/decode.pid"; wait ) | cantools decode dbc/etb.dbc \
+  >"$work/decoded.txt" 2>&1 &
+decode=$!
 sleep 1
-"$py" -m hil.cli run etb --profile step --duration 0.6 --seed 4 --transport socketcan \
-  --channel vcan0 --no-plot --out "$work/run_vcan" >"$work/run.out" 2>&1
-echo \$? >"$work/run.rc"
+"$py" -m hil.cli run etb $scenario --transport socketcan --channel vcan0 --no-plot \
+  --out "$work/run_vcan" >"$work/run.out" 2>&1
+echo $? >"$work/run.rc"
 sleep 1
-kill -INT \$dump; wait \$dump
+kill -INT $dump "$(cat "$work/decode.pid")"; wait $dump $decode
+stamp clean-run
+
+# canplayer: the unix run's log onto vcan0 (nothing else on it now), as candump sees it
+ch=$(awk 'NR == 1 {print $2}' "$work/run_unix/frames.log")
+candump -L vcan0 >"$work/replay.log" 2>&1 &
+dump=$!
+sleep 0.5
+canplayer -I "$work/run_unix/frames.log" "vcan0=$ch" >"$work/canplayer.out" 2>&1
+echo $? >"$work/canplayer.rc"
+sleep 0.5
+kill -INT $dump; wait $dump
+stamp canplayer
+
+# foreign frames: the same run once per injection run of the plan, started once the run is
+# ticking (its quiet-bus check is behind it: the plant prints its progress)
+for r in $(cut -d' ' -f1 "$work/plan.txt" | uniq); do
+  d="$work/inj/$r"
+  mkdir -p "$d"
+  candump -L vcan0,0:0,#FFFFFFFF >"$d/candump.log" 2>&1 &  # error frames too
+  dump=$!
+  "$py" -m hil.cli run etb $scenario --transport socketcan --channel vcan0 --no-plot \
+    --out "$d" >"$d/run.out" 2>&1 &
+  run=$!
+  while kill -0 $run 2>/dev/null && ! grep -q "s simulated" "$d/run.out"; do sleep 0.1; done
+  grep "^$r " "$work/plan.txt" | while read -r _ tool args; do
+    case $tool in
+      cangen) cangen vcan0 $args -v >>"$d/injected.txt" 2>>"$d/inject.err" \
+                || echo "cangen vcan0 $args: exit status $?" >>"$d/inject.err" ;;
+      cansend) if cansend vcan0 "$args" 2>>"$d/inject.err"; then
+                 echo "  vcan0  $args" >>"$d/injected.txt"
+               else
+                 echo "cansend vcan0 $args failed" >>"$d/inject.err"
+               fi ;;
+    esac
+  done
+  sleep 0.5  # the run must still be going: every injected frame has been read
+  kill -0 $run 2>/dev/null && echo yes >"$d/while_running"
+  wait $run
+  echo $? >"$d/run.rc"
+  sleep 0.5
+  kill -INT $dump; wait $dump
+  stamp "inject $r"
+done
 INSIDE
+} >"$work/inside.sh"
 
 echo "vcan-vm: booting $kernel (software emulation, ~30 s) ..."
+t_boot=$(date +%s)
 timeout 900 vng --disable-kvm --rwdir "$work" --rwdir /tmp --run "$kernel" --user root \
-  --exec "sh $work/inside.sh" >"$work/vng.log" 2>&1
+  --exec "bash $work/inside.sh" >"$work/vng.log" 2>&1
 if [ ! -f "$work/booted" ]; then
   echo "vcan-vm: the VM did not start"; tail -5 "$work/vng.log"; exit 3
 fi
+echo "vcan-vm: the VM ran $(( $(date +%s) - t_boot )) s ($(tr '\n' ',' <"$work/times.txt" | sed 's/,$//; s/,/, /g'))"
 
 fail=0
 echo "--- TEST_SOCKETCAN=1 pytest tests/platform/test_transport.py (in the VM, on vcan0)"
@@ -73,46 +146,11 @@ tail -n 3 "$work/pytest.out"
 echo "--- hil run etb --transport socketcan --channel vcan0 (lockstep, in the VM)"
 cat "$work/run.out" | grep -vE "simulated," | head -n 20
 [ "$(cat "$work/run.rc" 2>/dev/null)" = 0 ] || fail=1
-echo "--- host: the same scenario on the unix transport, and candump vs frames.log"
-HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb --profile step --duration 0.6 --seed 4 \
-  --transport unix --channel vcanref --no-plot --out "$work/run_unix" >/dev/null 2>&1 || fail=1
-"$py" - "$work" <<'PY' || fail=1
-import sys
-from pathlib import Path
-
-work = Path(sys.argv[1])
-
-
-def frames(path, by_time=False):
-    rows = []
-    for line in path.read_text().splitlines():
-        parts = line.split()
-        if len(parts) >= 3 and parts[0].startswith("("):
-            rows.append((float(parts[0].strip("()")), parts[2]))
-    if by_time:
-        # vcan queues each frame on the sending CPU's backlog, so a reader can get two
-        # senders' frames out of order; the kernel timestamp (taken at send) is causal.
-        rows.sort(key=lambda r: r[0])
-    return [frame for _, frame in rows]
-
-
-dump = frames(work / "candump.log", by_time=True)
-run = frames(work / "run_vcan" / "frames.log")
-unix = frames(work / "run_unix" / "frames.log")
-print(f"candump -L vcan0: {len(dump)} frames; frames.log (socketcan): {len(run)}; "
-      f"frames.log (unix): {len(unix)}")
-ok = True
-if dump != run:
-    print("MISMATCH: candump did not see exactly the frames of the run's log")
-    ok = False
-if run != unix:
-    print("MISMATCH: socketcan and unix payload sequences differ")
-    ok = False
-if ok:
-    print("candump == frames.log (socketcan) == frames.log (unix): payloads bit-identical")
-sys.exit(0 if ok else 1)
-PY
+[ "$(cat "$work/canplayer.rc" 2>/dev/null)" = 0 ] || { echo "canplayer failed:"; cat "$work/canplayer.out"; fail=1; }
+echo "--- host: candump vs frames.log, the unix transport, decode, canplayer, foreign frames"
+"$py" tools/vcan_check.py check "$work" || fail=1
 echo "--- cantools decode of the first candump frames"
-head -n 2 "$work/candump.log" | "$py" -m cantools decode dbc/etb.dbc
+head -n 12 "$work/decoded.txt"
+echo "vcan-vm: $(( $(date +%s) - t_start )) s in all"
 [ $fail = 0 ] && echo "vcan-vm: all passed" || echo "vcan-vm: FAILED"
 exit $fail
