@@ -28,7 +28,18 @@ import threading
 import time
 from pathlib import Path
 
-CHILD_READY_TIMEOUT_S = 30.0
+
+def _ready_timeout_s(default: float = 30.0) -> float:
+    """How long a child may take to print READY: ``HIL_CHILD_READY_TIMEOUT_S`` if it is a number
+    of seconds (a software-emulated VM can take minutes to import numpy and cantools)."""
+    try:
+        value = float(os.environ.get("HIL_CHILD_READY_TIMEOUT_S", default))
+    except ValueError:
+        return default
+    return value if value > 0 else default
+
+
+CHILD_READY_TIMEOUT_S = _ready_timeout_s()
 CHILD_STOP_TIMEOUT_S = 3.0
 READY_LINE = "READY"
 GO_WORD = "GO"
@@ -105,6 +116,9 @@ class Children:
             if self.lines[role].eof or p.poll() is not None:
                 break
         status = p.poll()
+        if status is None:
+            raise ChildError(f"{role} process was not ready within {CHILD_READY_TIMEOUT_S:g} s "
+                             "(HIL_CHILD_READY_TIMEOUT_S)")
         raise ChildError(f"{role} process failed to start (exit status {status})")
 
     def go(self, t0_ns: int) -> None:

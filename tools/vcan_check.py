@@ -8,13 +8,17 @@ scenario once per RUN on vcan0 and, once the run is ticking, each of that RUN's 
 (``cangen vcan0 ARGS -v``, whose ``-v`` line says which frame it sent; ``cansend vcan0 FRAME``).
 The runs:
 
-* ``random``: random ids, lengths and payloads (``cangen -I r -L r -D r``);
-* ``format``: on every id of the bus, frames the CAN controller's acceptance filter must drop:
-  29-bit (``-e``), remote (``-R``), wrong length (``-L``), and error frames whose class is that id
-  (SocketCAN gives an error frame its class bits as id, e.g. ``CAN_ERR_RESTARTED`` = 0x100);
+* ``foreign``: random ids, lengths and payloads (``cangen -I r -L r -D r``); on every id of the
+  bus, frames the CAN controller's acceptance filter must drop: 29-bit (``-e``), remote
+  (``-R``), wrong length (``-L``), and error frames whose class is that id (SocketCAN gives an
+  error frame its class bits as id, e.g. ``CAN_ERR_RESTARTED`` = 0x100); random payloads at
+  the right length on every id the ECU's COM does not receive (the sync, what the plant
+  receives: they fail E2E);
 * ``e2e-NAME``: random payloads at the right length on one id the ECU receives (they reach the
-  E2E check and fail it: COM's error bucket may make the message invalid);
-* ``e2e-others``: the same on every other id (the sync, and what the plant receives).
+  E2E check and fail it: COM's error bucket may make the message invalid).
+
+Three kinds of frame share one run, not a run each, because a run costs about a minute of
+start-up in the software-emulated VM (python imports numpy and cantools there at 1/50 speed).
 
 ``check`` compares, for each injected run, against the clean run of the same scenario:
 
@@ -71,10 +75,11 @@ CAN_EFF_MASK = 0x1FFFFFFF
 #: or error); cangen -v separates the data bytes with dots.
 _FRAME = re.compile(r"([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#(R[0-9A-Fa-f]?|[0-9A-Fa-f.]*)")
 INJECT_GAP_MS = 1
-N_RANDOM = 300
-N_FORMAT = 5
-N_E2E = 100
-N_E2E_OTHERS = 40
+PROBE_ID = 0x7FF  # vcan_vm.sh sends it until cantools decode is up (not an id of the bus)
+N_RANDOM = 300  # frames of cangen -I r -L r -D r
+N_FORMAT = 5  # frames of each 29-bit, remote and wrong-length cangen, per id
+N_E2E = 100  # bad-E2E frames on one ECU-received id
+N_E2E_OTHERS = 40  # bad-E2E frames on each other id
 
 
 class Frame(NamedTuple):
@@ -162,22 +167,22 @@ def bus_of(target: Target) -> Bus:
 def plan(bus: Bus) -> list[tuple[str, str, str]]:
     """``(run, tool, args)`` of every injection command (see the module docstring)."""
     g = f"-g {INJECT_GAP_MS}"
-    out = [("random", "cangen", f"{g} -I r -L r -D r -n {N_RANDOM}")]
+    out = [("foreign", "cangen", f"{g} -I r -L r -D r -n {N_RANDOM}")]
     for m in bus.spec:
         i, n = f"{m.frame_id:03X}", m.length
-        out.append(("format", "cangen", f"{g} -e -I {i} -L {n} -D r -n {N_FORMAT}"))
-        out.append(("format", "cangen", f"{g} -R -I {i} -L {n} -n {N_FORMAT}"))
+        out.append(("foreign", "cangen", f"{g} -e -I {i} -L {n} -D r -n {N_FORMAT}"))
+        out.append(("foreign", "cangen", f"{g} -R -I {i} -L {n} -n {N_FORMAT}"))
         for wrong in sorted({n - 1, n + 1 if n < 8 else 0}):
-            out.append(("format", "cangen", f"{g} -I {i} -L {wrong} -D r -n {N_FORMAT}"))
+            out.append(("foreign", "cangen", f"{g} -I {i} -L {wrong} -D r -n {N_FORMAT}"))
         for fill in ("00", "A5"):
-            out.append(("format", "cansend", f"{CAN_ERR_FLAG | m.frame_id:08X}#{fill * n}"))
+            out.append(("foreign", "cansend", f"{CAN_ERR_FLAG | m.frame_id:08X}#{fill * n}"))
+    for m in bus.spec:
+        if m.frame_id not in bus.ecu_rx:
+            out.append(("foreign", "cangen",
+                        f"{g} -I {m.frame_id:03X} -L {m.length} -D r -n {N_E2E_OTHERS}"))
     for m in bus.ecu_rx.values():
         out.append((f"e2e-{m.name}", "cangen",
                     f"{g} -I {m.frame_id:03X} -L {m.length} -D r -n {N_E2E}"))
-    for m in bus.spec:
-        if m.frame_id not in bus.ecu_rx:
-            out.append(("e2e-others", "cangen",
-                        f"{g} -I {m.frame_id:03X} -L {m.length} -D r -n {N_E2E_OTHERS}"))
     return out
 
 
@@ -343,8 +348,11 @@ def check_decode(work: Path, bus: Bus, dbc: Path) -> list[str]:
 
     db = cantools.database.load_file(str(dbc))
     names = {m.frame_id: m.name for m in db.messages}
+    assert PROBE_ID not in {m.frame_id for m in bus.spec}
     text = (work / "decoded.txt").read_text()
-    heads = re.findall(r"^\(\d+\.\d+\) vcan0 (\S+) ::(.*)$", text, flags=re.M)
+    heads = [(t, rest) for t, rest in re.findall(r"^\(\d+\.\d+\) vcan0 (\S+) ::(.*)$", text,
+                                                  flags=re.M)
+             if parse_frame(t).can_id != PROBE_ID]  # vcan_vm.sh's probes: is cantools up?
     decoded = collections.Counter()
     unknown = collections.Counter()
     for token, rest in heads:

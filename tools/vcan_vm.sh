@@ -9,8 +9,8 @@
 #      the README's `candump -L vcan0 | cantools decode dbc/etb.dbc` decoding it
 #   4. canplayer -I run_unix/frames.log vcan0=CHANNEL (the unix run's log; CHANNEL its name there)
 #   5. the same lockstep run once per injection run of `tools/vcan_check.py plan` (from the
-#      DBC files): cangen/cansend put random, 29-bit, remote, wrong-length, error and bad-E2E
-#      frames on vcan0 while it goes
+#      DBC files, four runs): cangen/cansend put random, 29-bit, remote, wrong-length, error and
+#      bad-E2E frames on vcan0 while it goes
 # and then, back on the host, `tools/vcan_check.py check` compares: candump saw exactly the
 # frames of the run's own frames.log, equal to the unix transport's; the decode and the replay;
 # every injected run's trace equals the clean run's (or ends with the injected message's E2E
@@ -61,23 +61,34 @@ echo booted >"$work/booted"
 t0=$(date +%s)
 stamp() { echo "$1 $(( $(date +%s) - t0 )) s" >>"$work/times.txt"; }
 modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 || exit 10
+# readers here are slow (software emulation): a 16 MiB receive buffer per socket, so that
+# candump, or a pipe into a cantools that is still starting, loses no frame
+sysctl -qw net.core.rmem_max=16777216 net.core.rmem_default=16777216
 # unixcan sockets cannot live on the 9p-shared folder: use the guest's own tmpfs
 export HIL_CAN_DIR=$(mktemp -d /dev/shm/hilcan.XXXXXX)
 export MPLCONFIGDIR="$work/mpl"
 # the 9p-shared /tmp cannot keep unlinked temporary files open (pytest capture needs that)
 export TMPDIR=$HIL_CAN_DIR
 export PATH="$(dirname "$py"):$PATH"  # cantools, as the README calls it
+# a child imports numpy and cantools in 20 s to minutes here (software emulation, shared host)
+export HIL_CHILD_READY_TIMEOUT_S=600
 TEST_SOCKETCAN=1 "$py" -m pytest -q -p no:cacheprovider --basetemp=$HIL_CAN_DIR/pt \
   tests/platform/test_transport.py >"$work/pytest.out" 2>&1
 echo $? >"$work/pytest.rc"
 stamp pytest
 
-# the clean run: candump -L, and the README's candump | cantools decode, beside it
+# the clean run: candump -L, and the README's candump | cantools decode, beside it; cantools
+# takes a minute to start here: probe frames (id 7FF, not on the bus) until it decodes one
+( candump -L vcan0 & echo $! >"$work/decode.pid"; wait ) \
+  | PYTHONUNBUFFERED=1 cantools decode dbc/etb.dbc >"$work/decoded.txt" 2>&1 &
+decode=$!
+for _ in $(seq 300); do
+  cansend vcan0 7FF#
+  grep -q " 7FF# ::" "$work/decoded.txt" && break
+  sleep 1
+done
 candump -L vcan0 >"$work/candump.log" 2>&1 &
 dump=$!
-( candump -L vcan0 & echo $! >"$work/decode.pid"; wait ) | cantools decode dbc/etb.dbc \
-  >"$work/decoded.txt" 2>&1 &
-decode=$!
 sleep 1
 "$py" -m hil.cli run etb $scenario --transport socketcan --channel vcan0 --no-plot \
   --out "$work/run_vcan" >"$work/run.out" 2>&1

@@ -7,10 +7,18 @@ from __future__ import annotations
 from firmware.etb import ECU
 from firmware.etb.calibration import PARAMS
 from hil.etb.metrics import etb_metrics
-from hil.etb.plot import plot_run
 from hil.etb.profiles import CSV_HEADER, PROFILES, csv_setpoints, profile_setpoints
 from hil.targets import Target, TargetOption
 from plant_emulator.etb import PLANT
+
+
+def plot_run(*args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+    """``hil.etb.plot.plot_run``, imported when a plot is drawn: the node processes never draw,
+    and matplotlib is the largest import of a child's start-up (seconds in a software VM)."""
+    from hil.etb.plot import plot_run as draw
+
+    draw(*args, **kwargs)
+
 
 TARGET = Target(
     name="etb",
