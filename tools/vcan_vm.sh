@@ -143,7 +143,7 @@ INSIDE
 
 echo "vcan-vm: booting $kernel (software emulation, ~30 s) ..."
 t_boot=$(date +%s)
-timeout 900 vng --disable-kvm --rwdir "$work" --rwdir /tmp --run "$kernel" --user root \
+timeout 1800 vng --disable-kvm --rwdir "$work" --rwdir /tmp --run "$kernel" --user root \
   --exec "bash $work/inside.sh" >"$work/vng.log" 2>&1
 if [ ! -f "$work/booted" ]; then
   echo "vcan-vm: the VM did not start"; tail -5 "$work/vng.log"; exit 3

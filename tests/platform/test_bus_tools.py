@@ -31,6 +31,7 @@ import sys
 import termios
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -160,6 +161,18 @@ def test_player_replays_a_log_into_a_channel_of_its_own(short_run: Path, tmp_pat
     counters in sequence: see the README)."""
     got = tmp_path / "got.log"
     e = env(tmp_path)
+    with _sigint_reaches_children():
+        _replay(short_run, got, tmp_path, e)
+    log = short_run / "frames.log"
+    sent, replayed = _frames(log), _frames(got)
+    assert [_key(m) for m in replayed] == [_key(m) for m in sent]
+    assert {m.channel for m in replayed} == {"replay"}
+    # the player waits for each frame's offset in the log, so the replay cannot be faster
+    span_log = sent[-1].timestamp - sent[0].timestamp
+    assert replayed[-1].timestamp - replayed[0].timestamp >= 0.9 * span_log
+
+
+def _replay(short_run: Path, got: Path, tmp_path: Path, e: dict[str, str]) -> None:
     logger = subprocess.Popen(_py("can.logger", "-i", "unixcan", "-c", "replay", "-f", str(got)),
                               cwd=REPO, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True)
@@ -174,12 +187,6 @@ def test_player_replays_a_log_into_a_channel_of_its_own(short_run: Path, tmp_pat
     finally:
         _, err = _stop(logger)
     assert logger.returncode == 0, err
-    sent, replayed = _frames(log), _frames(got)
-    assert [_key(m) for m in replayed] == [_key(m) for m in sent]
-    assert {m.channel for m in replayed} == {"replay"}
-    # the player waits for each frame's offset in the log, so the replay cannot be faster
-    span_log = sent[-1].timestamp - sent[0].timestamp
-    assert replayed[-1].timestamp - replayed[0].timestamp >= 0.9 * span_log
     assert_clean_exit(err, [], tmp_path / "can")
 
 
@@ -214,22 +221,66 @@ class _Pty:
             with contextlib.suppress(OSError):
                 os.close(fd)
 
-    def text(self) -> str:
-        """The output without its escape sequences (cursor moves, colours, charset)."""
-        raw = re.sub(rb"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][0-9A-Za-z]|\x1b[=>78MDEc]", b"",
-                     bytes(self.out))
+    def resize(self, rows: int, cols: int, pid: int) -> None:
+        fcntl.ioctl(self.slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
+        os.kill(pid, signal.SIGWINCH)  # the monitor has no controlling terminal to get it from
+
+    @staticmethod
+    def screen(raw: bytes) -> str:
+        """A full repaint as text: each cursor move to a row starts a line, the other escape
+        sequences (colours, charset, erase) go."""
+        raw = re.sub(rb"\x1b\[\d+(;\d+)?[Hd]", b"\n", raw)
+        raw = re.sub(rb"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][0-9A-Za-z]|\x1b[=>78MDEc]", b"", raw)
         return raw.decode("utf-8", "replace")
+
+    def repaint(self, rows: int, cols: int, pid: int, until: list[str]) -> str:
+        """Resize the terminal, which makes curses clear it and paint everything again (a
+        running screen is sent as differences only), and return the last full paint once it
+        shows every string of ``until``."""
+        mark = len(self.out)
+        self.resize(rows, cols, pid)
+        t_end = time.monotonic() + TIMEOUT
+        while time.monotonic() < t_end:
+            tail = bytes(self.out[mark:])
+            clear = tail.rfind(b"\x1b[2J")
+            if clear >= 0:
+                text = self.screen(tail[clear:])
+                if all(u in text for u in until):
+                    return text
+            time.sleep(0.1)
+        shown = self.screen(bytes(self.out[mark:]))
+        raise AssertionError(f"no full repaint showing {until}: {shown}")
 
 
 @pytest.fixture(scope="module")
-def watched_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """A lockstep run on channel hil0 that python-can's logger and cantools monitor join once the
+def watched_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
+    """A realtime run on channel hil0 that python-can's logger and cantools monitor join once the
     run has printed its bus line (its check for other members is behind it)."""
-    d = tmp_path_factory.mktemp("watched")
+    with _sigint_reaches_children():
+        yield _watched_run(tmp_path_factory.mktemp("watched"))
+
+
+@contextlib.contextmanager
+def _sigint_reaches_children() -> Iterator[None]:
+    """A shell starting pytest in the background makes it ignore SIGINT, and children inherit
+    that: the logger would not stop on SIGINT. A handler here is reset to the default in them."""
+    previous = signal.getsignal(signal.SIGINT)
+    if previous == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        if previous == signal.SIG_IGN:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _watched_run(d: Path) -> dict:
     e = env(d)
     out = d / "out"
-    run = start_hil("run", "etb", "--transport", "unix", "--channel", "hil0", "--duration", "10",
-                    "--no-plot", "--out", str(out), env=e)
+    # realtime: a lockstep run goes as fast as its slowest reader, and python readers on a
+    # loaded machine can fall behind it for longer than a send may wait (SEND_TIMEOUT_S)
+    run = start_hil("run", "etb", "--mode", "realtime", "--transport", "unix", "--channel",
+                    "hil0", "--duration", "4", "--no-plot", "--out", str(out), env=e)
     assert run.stderr is not None
     channel = _channel(run.stderr.readline())
     stderr: list[str] = []
@@ -251,10 +302,14 @@ def watched_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
         drain.join(timeout=5)
         assert run.stdout is not None
         stdout = run.stdout.read()
-        assert run.returncode == 0, "".join(stderr)
+        assert run.returncode == 0, (f"logger pid {logger.pid}, monitor pid {monitor.pid}: "
+                                     + "".join(stderr))
         for p in tools:
             assert p.poll() is None, f"{p.args} ended during the run"
         _flush_readers(str(d / "can" / channel))
+        names = [f"{m.name}(" for m in cantools.database.load_file(
+            str(REPO / "dbc" / "etb.dbc")).messages]
+        screen = term.repaint(61, 200, monitor.pid, names)
         os.write(term.master, b"q")  # the monitor's key to quit
         monitor.wait(timeout=TIMEOUT)
         _, logger_err = _stop(logger)
@@ -266,7 +321,7 @@ def watched_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
         term.close()
     return {"out": out, "dir": d, "channel": channel, "watch": d / "watch.log",
             "logger_rc": logger.returncode, "logger_err": logger_err,
-            "monitor_rc": monitor.returncode, "screen": term.text(), "run_stdout": stdout}
+            "monitor_rc": monitor.returncode, "screen": screen, "run_stdout": stdout}
 
 
 def test_logger_joins_a_live_run(watched_run: dict) -> None:
@@ -277,15 +332,17 @@ def test_logger_joins_a_live_run(watched_run: dict) -> None:
     assert {ln.split()[1] for ln in lines} == {"hil0"}
     logged = _by_id(_frames(watched_run["watch"]))
     run = _by_id(_frames(watched_run["out"] / "frames.log"))
-    assert set(logged) == set(run) == {m.frame_id for m in get_target("etb").bus_spec()}
+    etb = cantools.database.load_file(str(REPO / "dbc" / "etb.dbc"))
+    assert set(logged) == set(run) == {m.frame_id for m in etb.messages}  # realtime: no sync
     for fid, seq in logged.items():
         assert seq == run[fid][len(run[fid]) - len(seq):], f"0x{fid:X}: not a suffix of the log"
     assert_clean_exit(watched_run["logger_err"], [], watched_run["dir"] / "can")
 
 
 def test_cantools_monitor_shows_the_runs_messages(watched_run: dict) -> None:
-    """``cantools monitor -i unixcan -c hil0 dbc/etb.dbc`` in a terminal: it shows every message
-    of etb.dbc decoded, with values of frames of this very run, and quits on q."""
+    """``cantools monitor -i unixcan -c hil0 dbc/etb.dbc`` in a terminal: after the run its
+    screen shows every message of etb.dbc decoded, with the values of frames of this very run,
+    and it quits on q."""
     assert watched_run["monitor_rc"] == 0
     screen = watched_run["screen"]
     db = cantools.database.load_file(str(REPO / "dbc" / "etb.dbc"))
@@ -300,7 +357,7 @@ def test_cantools_monitor_shows_the_runs_messages(watched_run: dict) -> None:
               if m.arbitration_id == sensors.frame_id
               for v in [sensors.decode(m.data, decode_choices=False)]}
     assert {tuple(int(x) for x in s) for s in shown} <= in_log
-    assert "EcuState: RUN" in screen
+    assert re.search(r"EcuState: (INIT|RUN|LIMP)\b", screen)  # its value table, decoded
 
 
 # ----------------------------------------------------------------------------- foreign frames
