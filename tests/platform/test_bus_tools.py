@@ -314,7 +314,7 @@ def _watched_run(d: Path) -> dict:
         monitor.wait(timeout=TIMEOUT)
         _, logger_err = _stop(logger)
     finally:
-        for p in tools:
+        for p in [*tools, run]:
             if p.poll() is None:
                 p.kill()
                 p.wait()
