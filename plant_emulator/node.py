@@ -174,12 +174,13 @@ class PlantNode:
         rejects returns False and is counted in ``tick_end_rejected``."""
         self.received += 1
         fid = msg.arbitration_id
-        m = self.rx.receive(fid, bytes(msg.data), k, msg.is_extended_id, msg.is_remote_frame)
+        m = self.rx.receive(fid, bytes(msg.data), k, msg.is_extended_id, msg.is_remote_frame,
+                            msg.is_error_frame)
         self.last_rx_own = m is not None or self._unsupervised(msg)
         if m is not None:
             self._accepted(m, k)
             return m is self._awaited_rx
-        if fid == self.awaited.frame_id and not msg.is_extended_id:
+        if fid == self.awaited.frame_id and not msg.is_extended_id and not msg.is_error_frame:
             self.tick_end_rejected += 1
         if fid in self._rx_ids:
             self.conflicts.poll(k)
@@ -190,7 +191,8 @@ class PlantNode:
         bus): nothing checks it here, so it counts as traffic. Frames of the plant's own ids can
         only come from someone else, and every other rejected frame is foreign."""
         fid = msg.arbitration_id
-        return (not msg.is_extended_id and not msg.is_remote_frame and fid in self.known_ids
+        return (not msg.is_extended_id and not msg.is_remote_frame and not msg.is_error_frame
+                and fid in self.known_ids
                 and fid not in self._rx_ids and fid not in self._tx_ids)
 
     def _accepted(self, m: RxMessage, k: int) -> None:
