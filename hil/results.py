@@ -8,47 +8,22 @@ named by the DBC's value table of the ECU's ``EcuState`` signal.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator, Mapping
 from pathlib import Path
-
-import numpy as np
 
 from canlayer.busload import bus_load_from_dbc
 from canlayer.dbc import BusSpec
 from canlayer.timebase import TICK_S
 from hil.config import RunConfig, RunError
 from hil.targets import Target
+from plant_emulator.trace import TraceReader
 
 
-class LazyTrace(Mapping[str, np.ndarray]):
-    """``trace.npz`` read one column at a time, when asked for: metrics and the plot of a long
-    run load the few columns they use, not the whole trace."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        with np.load(path) as z:
-            self._names = list(z.files)
-        self._cache: dict[str, np.ndarray] = {}
-
-    def __getitem__(self, key: str) -> np.ndarray:
-        if key not in self._cache:
-            if key not in self._names:
-                raise KeyError(key)
-            with np.load(self.path) as z:
-                self._cache[key] = z[key]
-        return self._cache[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._names)
-
-    def __len__(self) -> int:
-        return len(self._names)
-
-
-def load_trace(rundir: Path) -> Mapping[str, np.ndarray]:
+def load_trace(rundir: Path) -> TraceReader:
+    """The run's ``trace.npz``, read in chunks by the target's metrics and plot (a run of any
+    length holds one chunk of the few columns they use)."""
     path = rundir / "trace.npz"
     try:
-        return LazyTrace(path)
+        return TraceReader(path)
     except (OSError, ValueError) as exc:  # missing (the plant did not finish) or torn
         raise RunError(f"no readable trace in {rundir}: {exc.strerror or exc}"
                        if isinstance(exc, OSError) else f"{path} is not a trace: {exc}") from None

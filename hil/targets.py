@@ -21,12 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from canlayer.dbc import BENCH_DBC, BusSpec, dbc_path
 from firmware.node import EcuDefinition
 from plant_emulator.faults import GENERIC_FAULTS
 from plant_emulator.node import PlantDefinition
+from plant_emulator.trace import Trace
 
 TARGETS_ENV = "HIL_TARGETS"
 BUILTIN = {"etb": "hil.etb"}
@@ -56,7 +55,10 @@ class Target:
     per-tick setpoints (a sequence: ``len()`` ticks and ``[k]``; the throttle's generate
     themselves in chunks, so a run of any length holds one chunk); ``metrics(trace, values,
     states)`` the target's metrics from the plant trace, the resolved calibration values and the
-    state names; ``plot(trace, path, title, states)`` draws ``plot.png``.
+    state names; ``plot(trace, path, title, states)`` draws ``plot.png``. The trace is a
+    :class:`~plant_emulator.trace.Trace`: both read it with ``trace.chunks(columns)``, so that
+    the runner's memory does not grow with the run's length (``trace[name]``, a whole column,
+    is for tests and tools).
     """
 
     name: str
@@ -68,8 +70,8 @@ class Target:
     csv_header: str
     make_profile: Callable[[str, float, int], Sequence[float]]
     load_profile_csv: Callable[[str, float], Sequence[float]]
-    metrics: Callable[[dict[str, np.ndarray], Mapping[str, Any]], dict]
-    plot: Callable[[dict[str, np.ndarray], Path, str], None]
+    metrics: Callable[[Trace, Mapping[str, Any], Mapping[str, int]], dict]
+    plot: Callable[[Trace, Path, str, Mapping[str, int]], None]
     key_metrics: tuple[str, ...] = ()
     options: tuple[TargetOption, ...] = field(default_factory=tuple)
 

@@ -2,21 +2,26 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
-import numpy as np
-
-from hil.metrics import compute_metrics
+from hil.metrics import TickChunk, tracking_metrics
 from plant_emulator.etb.time_optimal import time_optimal_step
+from plant_emulator.trace import Trace
+
+COLUMNS = ("t_ms", "setpoint_pct", "pos_pct", "ecu_state")
 
 
-def etb_metrics(trace: dict[str, np.ndarray], values: Mapping[str, Any],
-                states: Mapping[str, int]) -> dict:
+def etb_metrics(trace: Trace, values: Mapping[str, Any], states: Mapping[str, int]) -> dict:
     """Tracking metrics while the ECU is in RUN, plus the plant's time-optimal bound of the
-    largest step at the calibration's duty limit (``rise_time_bound_ms``)."""
-    run_mask = trace["ecu_state"] == states["RUN"]
-    m = compute_metrics(trace["t_ms"], trace["setpoint_pct"], trace["pos_pct"], run_mask)
+    largest step at the calibration's duty limit (``rise_time_bound_ms``). The trace is read
+    in chunks: a run of any length holds one."""
+
+    def chunks() -> Iterator[TickChunk]:
+        for c in trace.chunks(COLUMNS):
+            yield c["t_ms"], c["setpoint_pct"], c["pos_pct"], c["ecu_state"] == states["RUN"]
+
+    m = tracking_metrics(chunks)
     bound = None
     if m.get("step_from_pct") is not None and m.get("step_to_pct") is not None:
         b = time_optimal_step(from_pct=m["step_from_pct"], to_pct=m["step_to_pct"],

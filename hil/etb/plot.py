@@ -10,12 +10,18 @@ global matplotlib backend and is safe to call from any thread or process.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
+
+from plant_emulator.trace import CHUNK_ROWS, Trace
 
 __all__ = ["TRACE_KEYS", "state_spans", "plot_run"]
 
@@ -54,48 +60,111 @@ def state_spans(t_s: np.ndarray, state: np.ndarray, value: int) -> list[tuple[fl
     return [(float(t[a]), float(t_end[b])) for a, b in zip(starts, stops, strict=True)]
 
 
-def _check_trace(trace: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    missing = [k for k in TRACE_KEYS if k not in trace]
-    if missing:
-        raise ValueError(f"trace is missing keys: {', '.join(missing)}")
-    n = np.asarray(trace["t_ms"]).shape
-    arrays = {}
-    for k in TRACE_KEYS:  # one column at a time, decimated: a long run's trace is never held
-        a = np.asarray(trace[k])
-        if a.shape != n or a.ndim != 1:
-            raise ValueError(f"trace arrays must be 1-D of equal length {n}; bad: {k}")
-        arrays[k] = decimate(a, k == "ecu_state")
-    return arrays
+MAX_POINTS = 20_000  # ticks up to which every tick is drawn
+ENVELOPE_BINS = 2 * round(FIG_SIZE_IN[0] * FIG_DPI)  # a longer run: 2 bins per pixel column
+LINE_KEYS = TRACE_KEYS[1:-1]  # drawn against t_ms; ecu_state shades the LIMP spans
 
 
-MAX_POINTS = 20_000  # per line: the figure is 1600 px wide
+def bin_rows_for(n_rows: int) -> int:
+    """Ticks per bin: 1 (every tick drawn) up to ``MAX_POINTS`` ticks, else as many as make
+    at most ``ENVELOPE_BINS`` bins."""
+    return 1 if n_rows <= MAX_POINTS else -(-n_rows // ENVELOPE_BINS)
 
 
-def decimate(a: np.ndarray, states: bool = False) -> np.ndarray:
-    """At most ``MAX_POINTS`` samples: every ``step``-th sample, but the ECU state keeps the
-    worst (highest, LIMP) state of each block so that a short LIMP still shows."""
-    step = -(-len(a) // MAX_POINTS)
-    if step <= 1:
-        return a
-    if not states:
-        return a[::step].copy()
-    pad = (-len(a)) % step
-    blocks = np.concatenate((a, np.full(pad, a[-1]))).reshape(-1, step)
-    return blocks.max(axis=1)
+def envelope_indices(y: np.ndarray, bin_rows: int) -> np.ndarray:
+    """The samples that draw ``y`` in bins of ``bin_rows``: each bin's minimum and maximum in
+    the order they occur (every sample if ``bin_rows`` is 1), so a one-tick peak still shows
+    and every point drawn is a real sample."""
+    if bin_rows == 1:
+        return np.arange(len(y))
+    pad = (-len(y)) % bin_rows  # edge padding: argmin/argmax pick the first equal, a real one
+    bins = np.pad(y, (0, pad), mode="edge").reshape(-1, bin_rows)
+    lo, hi = bins.argmin(axis=1), bins.argmax(axis=1)
+    first = np.arange(len(bins)) * bin_rows
+    return np.column_stack((first + np.minimum(lo, hi), first + np.maximum(lo, hi))).ravel()
 
 
-def plot_run(trace: Mapping[str, np.ndarray], out_png: Path, title: str,
+def any_per_bin(flags: np.ndarray, bin_rows: int) -> np.ndarray:
+    """Whether any tick of each bin of ``bin_rows`` is flagged (a short LIMP still shows)."""
+    pad = (-len(flags)) % bin_rows
+    return np.pad(flags, (0, pad)).reshape(-1, bin_rows).any(axis=1)
+
+
+@dataclass(frozen=True)
+class Decimated:
+    """What is drawn of a trace: each line's samples ``(t_s, y)`` (every tick, or each bin's
+    extremes), the LIMP spans [s], and the first and last tick times ``t_ends_s`` [s] (empty
+    without a tick)."""
+
+    bin_rows: int
+    lines: dict[str, tuple[np.ndarray, np.ndarray]]
+    limp_spans: list[tuple[float, float]]
+    t_ends_s: tuple[float, ...]
+
+
+def decimated(trace: Trace, limp: int) -> Decimated:
+    """:class:`Decimated` of ``trace``, read in chunks of whole bins: a run of any length holds
+    one chunk and at most ``MAX_POINTS`` samples a line."""
+    bin_rows = bin_rows_for(len(trace))
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("bin_t_s", "limp", *LINE_KEYS)}
+    times: dict[str, list[np.ndarray]] = {k: [] for k in LINE_KEYS}
+    t_ends_s: tuple[float, ...] = ()
+    for c in trace.chunks(TRACE_KEYS, rows=bin_rows * max(1, CHUNK_ROWS // bin_rows)):
+        t_s = c["t_ms"].astype(np.float64) / 1000.0
+        t_ends_s = (t_ends_s[0] if t_ends_s else float(t_s[0]), float(t_s[-1]))
+        parts["bin_t_s"].append(t_s[::bin_rows].copy())  # a copy: a view keeps the chunk
+        parts["limp"].append(any_per_bin(c["ecu_state"] == limp, bin_rows))
+        for k in LINE_KEYS:
+            idx = envelope_indices(c[k], bin_rows)
+            times[k].append(t_s[idx])
+            parts[k].append(c[k][idx])
+    joined = {k: _joined(v) for k, v in parts.items()}
+    lines = {k: (_joined(times[k]), joined[k]) for k in LINE_KEYS}
+    return Decimated(bin_rows, lines, state_spans(joined["bin_t_s"], joined["limp"], True),
+                     t_ends_s)
+
+
+def _joined(parts: list[np.ndarray]) -> np.ndarray:
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+PIECE_POINTS = 200  # an envelope is stroked in pieces of this many points
+
+
+def _draw(ax: Axes, d: Decimated, key: str, label: str, **style: Any) -> None:
+    """One line: every tick as one line (a short run), or the envelope as a line through each
+    bin's extremes stroked in pieces: Agg holds the cells of the path it strokes, and a line
+    zigzagging over the whole panel in each of thousands of bins would take tens of MB as one
+    path (a long run's memory), while the pieces of one collection are stroked one by one."""
+    t_s, y = d.lines[key]
+    if d.bin_rows == 1:
+        ax.plot(t_s, y, label=label, **style)
+        return
+    ax.plot([], [], label=label, **style)  # the legend's entry, a line as for a short run
+    xy = np.column_stack((t_s, y))
+    pieces = [xy[i:i + PIECE_POINTS + 1] for i in range(0, max(len(xy) - 1, 1), PIECE_POINTS)]
+    ax.add_collection(LineCollection(pieces, colors=style["color"], linewidths=style["lw"],
+                                     linestyles=style.get("ls", "-"),
+                                     alpha=style.get("alpha")))
+
+
+def plot_run(trace: Trace, out_png: Path, title: str,
              states: Mapping[str, int]) -> None:
     """Write a 1600x1000 px PNG of one run to ``out_png`` (parent directories created).
 
-    ``trace`` holds per-tick arrays of equal length: ``t_ms`` [ms], ``setpoint_pct``,
-    ``pos_pct`` (true plate position), ``tps1_pct``, ``tps2_pct`` [%], ``i_motor_a`` [A],
-    ``duty`` [-1..1] and ``ecu_state``; ``states`` names the state values (the DBC's value
-    table of ``EcuState``: ``{"LIMP": 2, ...}``).  Raises ValueError if a key is missing or the
-    arrays differ in length.
+    ``trace`` (a :class:`~plant_emulator.trace.Trace`, read in chunks) holds the per-tick
+    columns ``t_ms`` [ms], ``setpoint_pct``, ``pos_pct`` (true plate position), ``tps1_pct``,
+    ``tps2_pct`` [%], ``i_motor_a`` [A], ``duty`` [-1..1] and ``ecu_state``; ``states`` names
+    the state values (the DBC's value table of ``EcuState``: ``{"LIMP": 2, ...}``).  Up to
+    ``MAX_POINTS`` ticks every tick is drawn; a longer run is drawn as per-bin minimum/maximum
+    envelopes (``ENVELOPE_BINS`` bins, two per pixel column), a bin shaded if any of its
+    ticks is in LIMP: the plot of a run of any length is made in bounded memory.  Raises
+    ValueError if a key is missing.
     """
-    tr = _check_trace(trace)
-    t_s = tr["t_ms"].astype(np.float64) / 1000.0
+    missing = [k for k in TRACE_KEYS if k not in trace]
+    if missing:
+        raise ValueError(f"trace is missing keys: {', '.join(missing)}")
+    d = decimated(trace, states["LIMP"])
 
     fig = Figure(figsize=FIG_SIZE_IN, dpi=FIG_DPI, layout="constrained")
     FigureCanvasAgg(fig)
@@ -104,31 +173,30 @@ def plot_run(trace: Mapping[str, np.ndarray], out_png: Path, title: str,
     )
     fig.suptitle(title, fontsize=15)
 
-    ax_pos.plot(t_s, tr["setpoint_pct"], color="black", lw=1.6, ls="--", label="setpoint")
-    ax_pos.plot(t_s, tr["tps1_pct"], color="tab:blue", lw=1.0, alpha=0.8, label="TPS1")
-    ax_pos.plot(t_s, tr["tps2_pct"], color="tab:orange", lw=1.0, alpha=0.8, label="TPS2")
-    ax_pos.plot(t_s, tr["pos_pct"], color="tab:green", lw=1.6, label="true position")
+    _draw(ax_pos, d, "setpoint_pct", "setpoint", color="black", lw=1.6, ls="--")
+    _draw(ax_pos, d, "tps1_pct", "TPS1", color="tab:blue", lw=1.0, alpha=0.8)
+    _draw(ax_pos, d, "tps2_pct", "TPS2", color="tab:orange", lw=1.0, alpha=0.8)
+    _draw(ax_pos, d, "pos_pct", "true position", color="tab:green", lw=1.6)
     ax_pos.set_ylabel("throttle [% travel]", fontsize=12)
     ax_pos.set_ylim(-3, 103)
 
-    ax_cur.plot(t_s, tr["i_motor_a"], color="tab:red", lw=1.0, label="motor current")
+    _draw(ax_cur, d, "i_motor_a", "motor current", color="tab:red", lw=1.0)
     ax_cur.axhline(0.0, color="0.5", lw=0.6)
     ax_cur.set_ylabel("motor current [A]", fontsize=12)
 
-    ax_duty.plot(t_s, tr["duty"], color="tab:purple", lw=1.0, label="duty")
+    _draw(ax_duty, d, "duty", "duty", color="tab:purple", lw=1.0)
     ax_duty.axhline(0.0, color="0.5", lw=0.6)
     ax_duty.set_ylabel("duty [-1..1]", fontsize=12)
     ax_duty.set_ylim(-1.1, 1.1)
     ax_duty.set_xlabel("time [s]", fontsize=12)
 
-    limp = state_spans(t_s, tr["ecu_state"], states["LIMP"])
     for ax in (ax_pos, ax_cur, ax_duty):
-        for a, b in limp:
+        for a, b in d.limp_spans:
             ax.axvspan(a, b, color=LIMP_COLOR, alpha=LIMP_ALPHA, lw=0)
         ax.grid(True, alpha=0.35)
         ax.tick_params(labelsize=11)
         handles, _ = ax.get_legend_handles_labels()
-        if limp:
+        if d.limp_spans:
             handles.append(Patch(color=LIMP_COLOR, alpha=LIMP_ALPHA, label="ECU LIMP"))
         # Legends sit in a row just above each panel so they never hide the traces.
         ax.legend(
@@ -140,8 +208,9 @@ def plot_run(trace: Mapping[str, np.ndarray], out_png: Path, title: str,
             frameon=False,
             borderaxespad=0.2,
         )
-    if t_s.size:
-        ax_duty.set_xlim(t_s[0], t_s[-1] if t_s[-1] > t_s[0] else t_s[0] + 0.001)
+    if d.t_ends_s:
+        t0, t1 = d.t_ends_s
+        ax_duty.set_xlim(t0, t1 if t1 > t0 else t0 + 0.001)
 
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -20,6 +20,7 @@ from dummy_target.plant import DummyBench
 from firmware.node import EcuDefinition
 from hil.targets import Target
 from plant_emulator.node import PlantDefinition
+from plant_emulator.trace import Trace
 
 HERE = Path(__file__).resolve().parent
 
@@ -35,21 +36,31 @@ def load_profile_csv(path: str, duration_s: float) -> np.ndarray:
     raise ValueError("the dummy target has no CSV profiles")
 
 
-def metrics(trace: dict, values: dict, states: dict) -> dict:
-    run = trace["ecu_state"] == states["RUN"]
-    err = trace["setpoint_mm"][run] - trace["pos_mm"][run]
-    return {"rms_error_mm": float(np.sqrt(np.mean(err**2))) if err.size else None,
-            "final_pos_mm": float(trace["pos_mm"][-1])}
+def metrics(trace: Trace, values: dict, states: dict) -> dict:
+    """Read in chunks, as the runner wants it (no whole column of a long run is held)."""
+    squares_mm2, n, final_mm = 0.0, 0, None
+    for c in trace.chunks(("setpoint_mm", "pos_mm", "ecu_state")):
+        run = c["ecu_state"] == states["RUN"]
+        squares_mm2 += float(np.sum((c["setpoint_mm"][run] - c["pos_mm"][run]) ** 2))
+        n += int(run.sum())
+        final_mm = float(c["pos_mm"][-1])
+    return {"rms_error_mm": float(np.sqrt(squares_mm2 / n)) if n else None,
+            "final_pos_mm": final_mm}
 
 
-def plot(trace: dict, path: Path, title: str, states: dict) -> None:
+def plot(trace: Trace, path: Path, title: str, states: dict) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    every = max(1, len(trace) // 2000)  # a test-only plot: every n-th tick is enough
+    parts = [{k: v[::every] for k, v in c.items()}
+             for c in trace.chunks(("t_ms", "setpoint_mm", "pos_mm"), rows=every * 1000)]
+    t, sp, pos = (np.concatenate([p[k] for p in parts]) if parts else np.zeros(0)
+                  for k in ("t_ms", "setpoint_mm", "pos_mm"))
     fig = Figure(figsize=(6, 3))
     FigureCanvasAgg(fig)
     ax = fig.subplots()
-    ax.plot(trace["t_ms"], trace["setpoint_mm"], "--", trace["t_ms"], trace["pos_mm"])
+    ax.plot(t, sp, "--", t, pos)
     ax.set_title(title)
     fig.savefig(path)
 

@@ -10,6 +10,7 @@ import pytest
 
 from hil.etb.plot import TRACE_KEYS, plot_run, state_spans
 from hil.etb.profiles import make_profile
+from plant_emulator.trace import ArrayTrace
 
 STATES = {"INIT": 0, "RUN": 1, "LIMP": 2}
 ECU_LIMP = STATES["LIMP"]
@@ -55,7 +56,7 @@ def _png_size(path: Path) -> tuple[int, int]:
 
 def test_plot_run_writes_png(tmp_path: Path) -> None:
     out = tmp_path / "sub" / "run.png"
-    plot_run(synthetic_trace(), out, "track seed 1: synthetic", STATES)
+    plot_run(ArrayTrace(synthetic_trace()), out, "track seed 1: synthetic", STATES)
     assert out.is_file()
     assert out.stat().st_size > 20_000
     assert _png_size(out) == (1600, 1000)
@@ -64,10 +65,10 @@ def test_plot_run_writes_png(tmp_path: Path) -> None:
 def test_plot_run_without_limp_and_tiny_trace(tmp_path: Path) -> None:
     tr = synthetic_trace(1.0)
     tr["ecu_state"] = np.ones_like(tr["ecu_state"])
-    plot_run(tr, tmp_path / "nolimp.png", "no limp", STATES)
+    plot_run(ArrayTrace(tr), tmp_path / "nolimp.png", "no limp", STATES)
     assert (tmp_path / "nolimp.png").stat().st_size > 20_000
     tiny = {k: v[:1] for k, v in tr.items()}
-    plot_run(tiny, tmp_path / "tiny.png", "one tick", STATES)
+    plot_run(ArrayTrace(tiny), tmp_path / "tiny.png", "one tick", STATES)
     assert _png_size(tmp_path / "tiny.png") == (1600, 1000)
 
 
@@ -75,11 +76,11 @@ def test_plot_run_rejects_bad_trace(tmp_path: Path) -> None:
     tr = synthetic_trace(1.0)
     del tr["duty"]
     with pytest.raises(ValueError, match="duty"):
-        plot_run(tr, tmp_path / "x.png", "x", STATES)
+        plot_run(ArrayTrace(tr), tmp_path / "x.png", "x", STATES)
     tr = synthetic_trace(1.0)
     tr["i_motor_a"] = tr["i_motor_a"][:-1]
     with pytest.raises(ValueError, match="i_motor_a"):
-        plot_run(tr, tmp_path / "x.png", "x", STATES)
+        plot_run(ArrayTrace(tr), tmp_path / "x.png", "x", STATES)
     assert not (tmp_path / "x.png").exists()
 
 
