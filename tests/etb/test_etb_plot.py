@@ -1,14 +1,27 @@
-"""Tests for hil.plot on a synthetic trace."""
+"""Tests for hil.etb.plot on synthetic traces: short runs drawn tick by tick, long ones from
+min/max envelopes in bounded memory."""
 
 from __future__ import annotations
 
 import struct
+import subprocess
+import sys
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
 import pytest
+from clihelp import REPO
 
-from hil.etb.plot import TRACE_KEYS, plot_run, state_spans
+from hil.etb.plot import (
+    ENVELOPE_BINS,
+    MAX_POINTS,
+    TRACE_KEYS,
+    bin_rows_for,
+    decimated,
+    plot_run,
+    state_spans,
+)
 from hil.etb.profiles import make_profile
 from plant_emulator.trace import ArrayTrace
 
@@ -94,3 +107,73 @@ def test_state_spans() -> None:
 
 def test_trace_keys() -> None:
     assert set(TRACE_KEYS) == set(synthetic_trace(0.5))
+
+
+def _long_trace(duration_s: float) -> dict[str, np.ndarray]:
+    """The synthetic trace repeated every 10 s (cheap to make), with a one-tick current spike
+    beyond anything else at 50 s and a 3 ms LIMP at 80 s."""
+    base = synthetic_trace(10.0)
+    reps = round(duration_s / 10.0)
+    tr = {k: np.tile(v, reps) for k, v in base.items()}
+    tr["t_ms"] = np.arange(len(tr["t_ms"]), dtype=np.float64)
+    tr["i_motor_a"][50_000] = 9.0
+    tr["ecu_state"][80_000:80_003] = ECU_LIMP
+    return tr
+
+
+def test_a_long_run_is_drawn_from_min_max_envelopes(tmp_path: Path) -> None:
+    tr = _long_trace(100.0)
+    d = decimated(ArrayTrace(tr), ECU_LIMP)
+    assert d.bin_rows == bin_rows_for(100_000) > 1
+    for k, (t_s, y) in d.lines.items():
+        assert len(y) <= 2 * ENVELOPE_BINS <= MAX_POINTS
+        ticks = np.rint(t_s * 1000).astype(int)
+        np.testing.assert_array_equal(y, tr[k][ticks])  # every point drawn is a real sample
+        assert np.all(np.diff(ticks) >= 0)  # in time order (a flat bin: twice the same)
+        assert (y.min(), y.max()) == (tr[k].min(), tr[k].max())  # no peak lost
+    assert d.lines["i_motor_a"][1].max() == 9.0
+    assert any(a <= 80.0 < b for a, b in d.limp_spans)  # the 3 ms LIMP still shows
+    assert any(a <= 3.5 and b >= 4.5 for a, b in d.limp_spans)
+    assert d.t_ends_s == (0.0, 99.999)
+    plot_run(ArrayTrace(tr), tmp_path / "long.png", "long", STATES)
+    assert _png_size(tmp_path / "long.png") == (1600, 1000)
+
+
+def test_a_long_run_is_decimated_holding_one_chunk() -> None:
+    """What the decimation allocates for a 400 s trace (3.2 MB a column) stays near its
+    output (6 lines of 6 400 points), not a column."""
+    tr = ArrayTrace(_long_trace(400.0))
+    tracemalloc.start()
+    try:
+        decimated(tr, ECU_LIMP)
+        _, peak_b = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak_b < 2.0e6, peak_b
+
+
+_PLOT_RSS = """
+import resource, sys
+import numpy as np
+from hil.etb.plot import plot_run
+from plant_emulator.trace import ArrayTrace
+states = {"INIT": 0, "RUN": 1, "LIMP": 2}
+k = np.arange(400_000)
+wild = np.where((k // 7) % 2, 100.0, 0.0)
+tr = {c: wild for c in ("setpoint_pct", "pos_pct", "tps1_pct", "tps2_pct")}
+tr |= {"t_ms": k.astype(float), "i_motor_a": wild / 10 - 5, "duty": wild / 50 - 1,
+       "ecu_state": np.ones(k.size)}
+plot_run(ArrayTrace({c: v[:1] for c, v in tr.items()}), sys.argv[1] + "/warm.png", "w", states)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+plot_run(ArrayTrace(tr), sys.argv[1] + "/wild.png", "wild", states)
+print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024.0)
+"""
+
+
+def test_drawing_a_wild_long_run_takes_bounded_memory(tmp_path: Path) -> None:
+    """Every bin of this trace spans its whole panel: drawn as one zigzag path, Agg would hold
+    ~110 MB of cells for it; stroked in pieces it takes what a short run's plot takes (~10)."""
+    r = subprocess.run([sys.executable, "-c", _PLOT_RSS, str(tmp_path)], cwd=REPO,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert float(r.stdout.split()[-1]) < 30.0

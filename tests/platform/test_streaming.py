@@ -1,7 +1,9 @@
-"""Long runs in constant memory: the streamed bus-load meter and the chunked trace writer give
-exactly what their whole-array counterparts give."""
+"""Long runs in constant memory: the streamed bus-load meter, the chunked trace writer and the
+chunked trace reader give exactly what their whole-array counterparts give."""
 
 from __future__ import annotations
+
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -9,7 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from canlayer.busload import BusLoadMeter, bus_load_from_frames
-from plant_emulator.trace import TraceWriter
+from hil.config import RunError
+from hil.results import load_trace
+from plant_emulator.trace import TraceReader, TraceWriter
 
 # Frame times as a sorted sequence of gaps (a frame log is in time order).
 _gaps = st.lists(st.floats(0.0, 0.7, allow_nan=False), min_size=0, max_size=400)
@@ -70,3 +74,68 @@ def test_streamed_trace_holds_one_chunk(tmp_path):
     assert tw.buf["x"].shape == (16,) and not tw._held
     with pytest.raises(ValueError):
         tw.arrays()
+
+
+@pytest.mark.parametrize("rows", [0, 1, 6, 7, 13, 50])
+@pytest.mark.parametrize("chunk_rows", [1, 3, 7, 100])
+def test_reader_chunks_are_the_columns(tmp_path, rows, chunk_rows):
+    cols = ("t_s", "angle_deg", "i_a")
+    tw = TraceWriter(cols, directory=tmp_path / "parts", chunk=7)
+    _fill(tw, rows)
+    tw.close(tmp_path / "trace.npz")
+    reader = TraceReader(tmp_path / "trace.npz")
+    assert reader.columns == cols and len(reader) == rows and "i_a" in reader
+    chunks = list(reader.chunks(("i_a", "t_s"), chunk_rows))
+    assert [len(c["i_a"]) for c in chunks] == [min(chunk_rows, rows - i)
+                                               for i in range(0, rows, chunk_rows)]
+    with np.load(tmp_path / "trace.npz") as whole:
+        for c in ("i_a", "t_s"):
+            got = np.concatenate([ch[c] for ch in chunks]) if chunks else np.zeros(0)
+            np.testing.assert_array_equal(got, whole[c])
+            np.testing.assert_array_equal(reader[c], whole[c])
+    with pytest.raises(KeyError, match="volts"):
+        next(reader.chunks(("i_a", "volts")))
+
+
+def test_reader_reads_any_savez_of_1d_columns(tmp_path):
+    np.savez(tmp_path / "a.npz", state=np.array([0, 1, 2], np.int8), x=np.array([0.5, 1, 2]))
+    reader = TraceReader(tmp_path / "a.npz")
+    assert reader["state"].dtype == np.int8
+    assert [c["state"].tolist() for c in reader.chunks(["state"], 2)] == [[0, 1], [2]]
+    np.savez_compressed(tmp_path / "z.npz", x=np.arange(5.0))  # deflated members stream too
+    assert TraceReader(tmp_path / "z.npz")["x"].tolist() == [0, 1, 2, 3, 4]
+
+
+def test_reader_refuses_what_is_no_trace(tmp_path):
+    np.savez(tmp_path / "uneven.npz", a=np.zeros(2), b=np.zeros(3), c=np.zeros(3))
+    with pytest.raises(ValueError, match="bad: a$"):  # the odd one out, even if it is first
+        TraceReader(tmp_path / "uneven.npz")
+    np.savez(tmp_path / "good.npz", a=np.arange(1000.0))
+    (tmp_path / "torn.npz").write_bytes((tmp_path / "good.npz").read_bytes()[:500])
+    with pytest.raises(ValueError):
+        TraceReader(tmp_path / "torn.npz")
+    with pytest.raises(RunError, match="not a trace"):
+        load_trace_of(tmp_path, "torn.npz")
+
+
+def load_trace_of(tmp_path, name):
+    (tmp_path / "run").mkdir(exist_ok=True)
+    (tmp_path / "run" / "trace.npz").write_bytes((tmp_path / name).read_bytes())
+    return load_trace(tmp_path / "run")
+
+
+def test_reader_holds_one_chunk_not_a_column(tmp_path):
+    """Reading a 3.2 MB column in chunks allocates about one chunk (32 KB), never the column."""
+    tw = TraceWriter(("x", "y"), directory=tmp_path / "parts", chunk=4096)
+    _fill(tw, 400_000)
+    tw.close(tmp_path / "trace.npz")
+    reader = TraceReader(tmp_path / "trace.npz")
+    tracemalloc.start()
+    try:
+        total = 0.0
+        for c in reader.chunks(("x", "y")):
+            total += float(c["x"][-1])
+        _, peak_b = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert total > 0 and peak_b < 0.3e6, peak_b
