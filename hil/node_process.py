@@ -70,12 +70,17 @@ def _run(role: str, rundir: Path, stop: threading.Event) -> int:
         else:
             setpoints = setpoints_for(cfg, cfg.get_target())
             show = progress_printer()
+            ticks = [0]  # the last tick reported
 
             def progress(k: int, n: int) -> None:
+                ticks[0] = k
                 print(f"{TICK_WORD} {k}", flush=True)
                 show(k, n)
 
-            report = run_plant_node(cfg, bus, stop, start, setpoints, ready, progress)
+            def alive() -> None:  # the runner's stall watch counts any heartbeat
+                print(f"{TICK_WORD} {ticks[0]}", flush=True)
+
+            report = run_plant_node(cfg, bus, stop, start, setpoints, ready, progress, alive)
     finally:
         bus.shutdown()
     return 1 if report.get("error") else 0

@@ -80,7 +80,10 @@ def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: 
 
 def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: StartClock,
                    setpoints: Sequence[float], ready: Callable[[], None] | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> dict:
+                   progress: Callable[[int, int], None] | None = None,
+                   alive: Callable[[], None] | None = None) -> dict:
+    """Run the plant node; ``progress(k, n)`` after ticks, ``alive()`` while it packs its trace
+    after the last one (seconds for a long run)."""
     target = cfg.get_target()
     spec = target.bus_spec()
     rundir = Path(cfg.out)
@@ -96,7 +99,7 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
         st = run_plant(node, bus, log, cfg.lockstep, stop, start, progress, ecu_stop_tick(faults))
     finally:
         log.close()
-        node.trace.close(rundir / "trace.npz")
+        node.trace.close(rundir / "trace.npz", alive)
     busload = log.meter.result() if log.meter.n else None
     report = {"plant": node.report(), "loop": st.summary(), "frames_logged": log.count,
               "foreign_frames": log.foreign, "bus_load_measured": busload, "error": st.error,

@@ -20,7 +20,7 @@ import shutil
 import zipfile
 from abc import ABC, abstractmethod
 from collections import Counter
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO
 
@@ -69,8 +69,10 @@ class TraceWriter:
         parts = self._held + [{c: a[: self.i].copy() for c, a in self.buf.items()}]
         return {c: np.concatenate([p[c] for p in parts]) for c in self.columns}
 
-    def close(self, npz: Path) -> None:
-        """Write ``npz`` from the streamed columns (no column is held whole) and clean up."""
+    def close(self, npz: Path, alive: Callable[[], None] | None = None) -> None:
+        """Write ``npz`` from the streamed columns (no column is held whole) and clean up.
+        ``alive`` is called after every block copied: packing an hour's trace (half a GB)
+        takes seconds, and a runner takes a plant silent for that long for a stuck one."""
         self._flush()
         if self.dir is None:
             np.savez(npz, **self.arrays())
@@ -84,7 +86,10 @@ class TraceWriter:
                 with zf.open(f"{c}.npy", "w", force_zip64=True) as out, raw.open("rb") as src:
                     np.lib.format.write_array_header_1_0(
                         out, {"descr": "<f8", "fortran_order": False, "shape": (self.n,)})
-                    shutil.copyfileobj(src, out, _COPY_BYTES)
+                    while block := src.read(_COPY_BYTES):
+                        out.write(block)
+                        if alive is not None:
+                            alive()
         tmp.replace(npz)
         shutil.rmtree(self.dir, ignore_errors=True)
 

@@ -5,6 +5,9 @@
 (3) H-bridge duty [-1..1].  Periods with the ECU in LIMP are shaded light red on every
 panel.  It uses a private ``FigureCanvasAgg`` rather than pyplot, so it never changes the
 global matplotlib backend and is safe to call from any thread or process.
+
+The trace is read in chunks and a long run drawn from per-bin minimum/maximum envelopes
+(:func:`decimated`), stroked in pieces: the plot of a run of any length takes bounded memory.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from matplotlib.patches import Patch
 
 from plant_emulator.trace import CHUNK_ROWS, Trace
 
-__all__ = ["TRACE_KEYS", "state_spans", "plot_run"]
+__all__ = ["TRACE_KEYS", "state_spans", "decimated", "plot_run"]
 
 TRACE_KEYS = (
     "t_ms",

@@ -139,3 +139,14 @@ def test_reader_holds_one_chunk_not_a_column(tmp_path):
     finally:
         tracemalloc.stop()
     assert total > 0 and peak_b < 0.3e6, peak_b
+
+
+def test_packing_a_long_trace_keeps_saying_it_is_alive(tmp_path):
+    """Packing an hour's trace takes seconds; the plant's heartbeat goes on meanwhile (else
+    the runner's stall watch stopped a finished one-hour run)."""
+    tw = TraceWriter(("x", "y"), directory=tmp_path / "parts", chunk=4096)
+    _fill(tw, 300_000)  # 2 x 2.4 MB: 3 blocks of 1 MB a column
+    beats = []
+    tw.close(tmp_path / "trace.npz", alive=lambda: beats.append(1))
+    assert len(beats) == 6
+    assert TraceReader(tmp_path / "trace.npz")["y"][-1] == 299_999 * 10.0 + 1 + 0.25
