@@ -55,7 +55,11 @@ def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
         tp.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
                         help=f"fault injection: {kinds}")
         tp.add_argument("--out", default="out/run", help="output directory (default out/run)")
-        tp.add_argument("--no-plot", action="store_true", help="skip plot.png")
+        tp.add_argument("--rt", default="auto", choices=("auto", "off"),
+                        help="realtime mode's real-time means (SCHED_FIFO, a CPU per node, "
+                             "mlockall, no garbage collection in the loop): auto (default: "
+                             "every one the host permits, a note names the others) or off")
+        tp.add_argument("--no-plot", action="store_true", help="skip plot.png and timing.png")
         tp.add_argument("--json", action="store_true", help="print all metrics as JSON")
 
 
@@ -90,6 +94,9 @@ def _main(argv: list[str] | None) -> int:
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
     b.add_argument("--realtime-duration", type=float, default=60.0, help="realtime run (s)")
     b.add_argument("--out", default="out/bench")
+    b.add_argument("--rt", default="both", choices=("both", "auto", "off"),
+                   help="realtime run with the real-time means (auto), without (off), or "
+                        "one of each (both, default)")
     bd = sub.add_parser("bound", help="time-optimal 10-90 %% rise time of a throttle step")
     bd.add_argument("--from-pct", type=float, default=10.0)
     bd.add_argument("--to-pct", type=float, default=80.0)
@@ -133,7 +140,8 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
                 raise RunError(f"bad {flag} {value!r}: seconds > 0 and at most "
                                f"{MAX_DURATION_S} expected")
 
-        print(json.dumps(run_bench(args.duration, args.realtime_duration, args.out), indent=2))
+        print(json.dumps(run_bench(args.duration, args.realtime_duration, args.out, args.rt),
+                         indent=2))
         return 0
     if args.cmd == "bound":
         from hil.config import RunError
@@ -188,6 +196,7 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
         duration_s=args.duration, mode=args.mode, transport=args.transport,
         channel=args.channel, seed=args.seed, options=options, sets=parse_sets(args.sets),
         faults=args.faults, out=args.out, plot=not args.no_plot, share_bus=args.share_bus,
+        rt=args.rt,
     )
     m = run(cfg, announce=True)  # a failed or interrupted run raises after writing results
     if args.json:
@@ -198,7 +207,8 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
             print(f"{k:24s} {v:.3f}" if isinstance(v, float) else f"{k:24s} {v}")
         for d in m.get("dtcs", []):
             print(f"DTC {d['dtc']} at {d['first_ms']} ms: {d['reason']}")
-        print(f"results in {cfg.out}/ (metrics.json, frames.log, plot.png, trace.npz, bus.dbc)")
+        plots = "plot.png" if cfg.lockstep else "plot.png, timing.png"
+        print(f"results in {cfg.out}/ (metrics.json, frames.log, {plots}, trace.npz, bus.dbc)")
     return 0
 
 

@@ -16,6 +16,7 @@ from typing import Any
 from canlayer.dbc import BusSpec, DbcError
 from canlayer.timebase import TICK_S
 from canlayer.transport import resolve_transport
+from hil.rt import RT_MODES
 from hil.targets import Target, TargetError, get_target
 from plant_emulator.faults import Fault, parse_fault
 
@@ -48,6 +49,12 @@ class RunConfig:
     plot: bool = True
     share_bus: bool = False  # join a channel that has other members or traffic (asked for)
     bus_note: str | None = None  # e.g. "transmitting on the physical bus ..."
+    rt: str = "auto"  # realtime mode: real-time means where permitted (hil.rt); "off": none
+
+    @property
+    def rt_wanted(self) -> bool:
+        """The node processes apply the real-time means (realtime mode, not switched off)."""
+        return self.rt == "auto" and not self.lockstep
 
     def save(self, rundir: Path) -> None:
         (rundir / "run_config.json").write_text(json.dumps(asdict(self), indent=2) + "\n")
@@ -117,6 +124,8 @@ def validate(cfg: RunConfig) -> tuple[Target, Sequence[float], BusSpec]:
         raise RunError(str(exc)) from None
     if cfg.mode not in MODES:
         raise RunError(f"unknown mode {cfg.mode!r} (choose from {', '.join(MODES)})")
+    if cfg.rt not in RT_MODES:
+        raise RunError(f"unknown --rt {cfg.rt!r} (choose from {', '.join(RT_MODES)})")
     for opt in target.options:
         value = cfg.options.get(opt.name, opt.default)
         if value not in opt.choices:

@@ -8,8 +8,12 @@ nodes can ping-pong.
 
 ``realtime``: ECU and plant tick on absolute deadlines from one common start time (both nodes
 are built and ready before it); the plant never waits for a late actuation frame (it holds the
-last command, as hardware does). A period the host did not schedule is lost, not made up: the
-ECU's tick counter still advances (``EcuNode.skip``), so every time stays plant time.
+last command, as hardware does), and neither node waits for the other's receive queue
+(:class:`TxBacklog`: what a stalled peer cannot take now waits in a bounded backlog, as in a
+SocketCAN receive buffer, and goes out as soon as it can; a peer that takes nothing for
+``SEND_TIMEOUT_S`` has stopped reading, and ends the loop as in lockstep). A period the host
+did not schedule is lost, not made up: the ECU's tick counter still advances
+(``EcuNode.skip``), so every time stays plant time.
 
 Nothing hangs. Every send has a timeout (``SEND_TIMEOUT_S``). In lockstep a silent peer is
 found within ``LOCKSTEP_GUARD_S``: a plant without the ECU's tick-end frame runs
@@ -25,8 +29,10 @@ These drivers are the only code that reads the clock. The same functions run in 
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -43,7 +49,33 @@ SEND_TIMEOUT_S = 0.5  # a member that does not take a frame for this long stoppe
 LOCKSTEP_GUARD_S = 1.0  # no frame of the peer for this long: it is stopped, hung or gone
 POST_SILENCE_TICKS = 20  # ticks the plant runs on after a silent ECU (comm watchdog: 10)
 RECV_SLICE_S = 0.1  # waits are cut in slices so that a stop request is seen quickly
-SPIN_NS = 300_000  # sleep until this close to a deadline, then spin (time.sleep overshoots)
+# Sleep-then-spin: sleep until SPIN_NS_* before a deadline, then spin to it. The margin should
+# cover the sleep's usual lateness, no more (a spinning core is taken from everyone else).
+# Measured here with tools/wakeup_latency.py (1 ms periodic time.sleep to absolute deadlines,
+# no spin, 20 s per case, pinned, 2-vCPU KVM guest, load average 2.3-4.1 from other users):
+#   SCHED_FIFO 49 + mlockall: p50 49-64 us, p99 122-217 us, p99.9 262-1028 us, max 2-41 ms
+#   SCHED_OTHER:              p50 107-110 us, p99 1.3-2.7 ms, p99.9 3.3-6.9 ms, max 10-74 ms
+# (the ~50 us floor even under SCHED_FIFO is the hypervisor waking a halted vCPU; a PM QoS
+# /dev/cpu_dma_latency 0 request did not lower it: p50 35-57 us). Under SCHED_FIFO 250 us
+# covers the p99 on both CPUs with margin; the rest of the tail is host stalls that no margin
+# covers. Under SCHED_OTHER no affordable margin covers the p99; it keeps the earlier 300 us.
+SPIN_NS_FIFO = 250_000
+SPIN_NS = 300_000  # SCHED_OTHER (--rt off, or SCHED_FIFO not permitted)
+# A SCHED_FIFO loop that has not slept for MAX_BUSY_NS (a plant catching up a long stall, a
+# node slower than real time) sleeps YIELD_NS: SCHED_OTHER tasks on its core (the runner, a
+# shell) get >= 9 % of it at a 110 ms grain, instead of waiting up to 950 ms for the kernel's
+# RT throttling (sched_rt_runtime_us 950000 of 1 s).
+MAX_BUSY_NS = 100_000_000
+YIELD_NS = 10_000_000
+# With the collector off in the loop, a count of live young objects above this (they would be
+# reference cycles or real growth: a tick frees what it allocates) is collected between ticks.
+GC_YOUNG_LIMIT = 5_000
+# Realtime sends (TxBacklog): frames that wait for a stalled peer, at most. A SocketCAN socket's
+# default receive buffer (net.core.rmem_default 212992 B, ~0.9 kB per CAN frame's buffer) holds
+# about 230; 256 is ~70 ms of the plant's frames. While frames wait the loop's sleep is cut in
+# slices this long, so that they go out soon after the peer reads again.
+SEND_BACKLOG_FRAMES = 256
+FLUSH_SLICE_NS = 100_000
 PROGRESS_EVERY_S = 0.25
 
 Progress = Callable[[int, int], None]
@@ -56,16 +88,26 @@ class NodeFailure(Exception):
 
 @dataclass
 class LoopStats:
-    """Wall-clock facts of one node's loop, in constant memory (only drivers fill these)."""
+    """Wall-clock facts of one node's loop, in constant memory (only drivers fill these).
+
+    The same keys for both nodes. In a realtime loop period ``k`` runs from ``t0 + k`` to
+    ``t0 + k + 1`` periods; it is *missed* when its tick is not done by its end: a tick that
+    ends late, and (ECU) a period the host took whole, which is skipped, never run.
+    """
 
     wall_s: float = 0.0
     ticks: int = 0
-    deadline_misses: int = 0
-    missed_periods: int = 0  # periods lost to the host (ECU ticks skipped)
-    max_miss_run: int = 0  # longest run of consecutive late ticks
+    deadline_misses: int = 0  # missed periods, skipped ones included
+    missed_periods: int = 0  # periods lost to the host: ECU ticks skipped (the plant: 0)
+    max_miss_run: int = 0  # longest run of consecutive missed periods
+    forced_yields: int = 0  # a SCHED_FIFO loop busy for MAX_BUSY_NS gave its core away
+    tx_dropped: int = 0  # realtime: frames lost from a full TxBacklog (a peer stalled long)
+    tx_backlog_max: int = 0  # realtime: most frames that waited for a peer at once
+    gc_collections: int = 0  # young-generation collections between ticks (collector off)
+    gc_collected: int = 0  # unreachable objects those found (reference cycles of the loop)
     periods: Histogram = field(default_factory=Histogram)  # tick start to tick start
     jitter: Histogram = field(default_factory=Histogram)  # |period - 1 ms|
-    wakeup: Histogram = field(default_factory=Histogram)  # lateness of the tick start
+    wakeup: Histogram = field(default_factory=Histogram)  # tick start minus its deadline
     task: Histogram = field(default_factory=Histogram)  # executive.tick() only
     loop: Histogram = field(default_factory=Histogram)  # receive + tick + encode + send
     lockstep_lost_at_tick: int | None = None
@@ -78,17 +120,29 @@ class LoopStats:
         self.jitter.add(abs(ns - PERIOD_NS))
 
     def late(self, is_late: bool) -> None:
+        """One tick ran: late (ended after its period) or in time."""
         if is_late:
-            self.deadline_misses += 1
-            self._miss_run += 1
-            self.max_miss_run = max(self.max_miss_run, self._miss_run)
+            self._missed(1)
         else:
             self._miss_run = 0
+
+    def skipped(self, n: int) -> None:
+        """``n`` periods the host took whole (ECU): each a miss, in the current run."""
+        self.missed_periods += n
+        self._missed(n)
+
+    def _missed(self, n: int) -> None:
+        self.deadline_misses += n
+        self._miss_run += n
+        self.max_miss_run = max(self.max_miss_run, self._miss_run)
 
     def summary(self) -> dict:
         out: dict = {"wall_s": self.wall_s, "ticks": self.ticks,
                      "deadline_misses": self.deadline_misses,
                      "missed_periods": self.missed_periods, "max_miss_run": self.max_miss_run,
+                     "forced_yields": self.forced_yields, "tx_dropped": self.tx_dropped,
+                     "tx_backlog_max": self.tx_backlog_max,
+                     "gc_collections": self.gc_collections, "gc_collected": self.gc_collected,
                      "lockstep_lost_at_tick": self.lockstep_lost_at_tick, "error": self.error}
         if self.periods.n:
             out.update(self.periods.summary("period"))
@@ -103,15 +157,99 @@ class LoopStats:
             out["loop_median_us"] = out["loop_p50_us"]
         return out
 
+    def histograms(self) -> dict[str, dict[str, list]]:
+        """The non-empty bins of the wake-up latency and period jitter histograms (realtime
+        loops; ``hil.timing_plot`` draws them): ``{name: {"edges_us": upper edges, "counts"}}``."""
+        out = {}
+        for name, hist in (("wakeup", self.wakeup), ("period_jitter", self.jitter)):
+            if hist.n:
+                edges, counts = hist.bins_us()
+                out[name] = {"edges_us": [int(e) if e == int(e) else e for e in edges],
+                             "counts": counts}
+        return out
 
-def _sleep_until(deadline_ns: int) -> None:
+
+@dataclass(frozen=True)
+class RealtimePolicy:
+    """How a realtime loop waits for its deadlines and what it keeps out of the loop (from the
+    real-time means in effect: :func:`realtime_policy`)."""
+
+    spin_ns: int = SPIN_NS
+    collector_off: bool = False  # the garbage collector disabled during the loop
+    busy_limit_ns: int | None = None  # SCHED_FIFO: give the core away after this long busy
+
+
+def realtime_policy(fifo: bool, gc_frozen: bool) -> RealtimePolicy:
+    return RealtimePolicy(spin_ns=SPIN_NS_FIFO if fifo else SPIN_NS, collector_off=gc_frozen,
+                          busy_limit_ns=MAX_BUSY_NS if fifo else None)
+
+
+def _sleep_until(deadline_ns: int, spin_ns: int = SPIN_NS,
+                 backlog: TxBacklog | None = None) -> bool:
+    """Sleep until ``spin_ns`` before ``deadline_ns``, then spin to it; True if it slept. The
+    spin is bounded: it starts at most ``spin_ns`` before the deadline and ends at it. Frames
+    waiting in ``backlog`` are handed over between sleeps of ``FLUSH_SLICE_NS``."""
+    slept = False
     while True:
-        now = time.monotonic_ns()
-        left = deadline_ns - now
+        left = deadline_ns - time.monotonic_ns()
         if left <= 0:
-            return
-        if left > SPIN_NS:
-            time.sleep((left - SPIN_NS) / 1e9)
+            return slept
+        if left > spin_ns:
+            sleep_ns = left - spin_ns
+            if backlog is not None and backlog.frames:
+                backlog.flush()
+                if backlog.frames:
+                    sleep_ns = min(sleep_ns, FLUSH_SLICE_NS)
+            time.sleep(sleep_ns / 1e9)
+            slept = True
+
+
+def must_yield(now_ns: int, rested_ns: int, busy_limit_ns: int | None) -> bool:
+    """A loop that last slept at ``rested_ns`` has been busy too long (SCHED_FIFO only)."""
+    return busy_limit_ns is not None and now_ns - rested_ns >= busy_limit_ns
+
+
+def _wake(deadline_ns: int, rt: RealtimePolicy, st: LoopStats, rested_ns: int,
+          backlog: TxBacklog) -> tuple[int, int]:
+    """Wait for ``deadline_ns`` (sleep, then spin; frames of ``backlog`` go out meanwhile); a
+    loop busy for too long first gives its core away for ``YIELD_NS``. Returns (the tick's
+    start, when the loop last slept)."""
+    if _sleep_until(deadline_ns, rt.spin_ns, backlog):
+        now = time.monotonic_ns()
+        return now, now
+    now = time.monotonic_ns()
+    if must_yield(now, rested_ns, rt.busy_limit_ns):
+        time.sleep(YIELD_NS / 1e9)
+        st.forced_yields += 1
+        now = time.monotonic_ns()
+        return now, now
+    return now, rested_ns
+
+
+def periods_lost(late_ns: int, ticks_left: int) -> int:
+    """Whole periods a tick start ``late_ns`` after its deadline lost (at most those left)."""
+    return min(late_ns // PERIOD_NS, ticks_left) if late_ns >= PERIOD_NS else 0
+
+
+def _collector_pause(rt: RealtimePolicy) -> bool:
+    """The garbage collector off for a realtime loop; True if this turned it off."""
+    if rt.collector_off and gc.isenabled():
+        gc.disable()
+        return True
+    return False
+
+
+def _collector_resume(paused: bool) -> None:
+    if paused:
+        gc.enable()
+
+
+def _collect_young(st: LoopStats) -> None:
+    """Between ticks, collector off: collect the young generation if live young objects piled
+    up (reference cycles, or real growth); never in a tick."""
+    if gc.get_count()[0] > GC_YOUNG_LIMIT:
+        st.gc_collected += gc.collect(0)
+        st.gc_collections += 1
 
 
 def _send(bus: can.BusABC, msg: can.Message) -> None:
@@ -121,6 +259,57 @@ def _send(bus: can.BusABC, msg: can.Message) -> None:
         text = " ".join(str(exc).split()) or type(exc).__name__
         raise NodeFailure(f"cannot send 0x{msg.arbitration_id:X} within {SEND_TIMEOUT_S:g} s: "
                           f"{text}") from None
+
+
+class TxBacklog:
+    """Realtime sends that never wait for a peer, and lose nothing a stall of up to
+    ``SEND_BACKLOG_FRAMES`` frames would not lose on a SocketCAN bus.
+
+    A frame a peer's receive queue cannot take now (the unixcan queue holds 11 datagrams: a
+    3 ms stall of the ECU fills it) waits here, in order, and is handed over by the next send or
+    by the loop's sleep (``_sleep_until`` flushes every ``FLUSH_SLICE_NS`` while frames wait).
+    A full backlog drops its oldest frame (``st.tx_dropped``: the stalled receiver's overrun;
+    its E2E check sees the gap). A peer that has taken nothing for ``SEND_TIMEOUT_S`` stopped
+    reading: NodeFailure, with the transport's words. (A retry goes to every member again: a
+    third, slow member on a shared bus can make the others see a repeated frame.)
+    """
+
+    __slots__ = ("bus", "st", "frames", "blocked_since_ns")
+
+    def __init__(self, bus: can.BusABC, st: LoopStats) -> None:
+        self.bus = bus
+        self.st = st
+        self.frames: deque[can.Message] = deque()
+        self.blocked_since_ns: int | None = None
+
+    def send(self, msg: can.Message) -> None:
+        if len(self.frames) >= SEND_BACKLOG_FRAMES:
+            self.frames.popleft()
+            self.st.tx_dropped += 1
+        self.frames.append(msg)
+        self.st.tx_backlog_max = max(self.st.tx_backlog_max, len(self.frames))
+        self.flush()
+
+    def flush(self) -> None:
+        """Hand over what the peers take now, oldest first; never waits."""
+        frames = self.frames
+        while frames:
+            try:
+                self.bus.send(frames[0], timeout=0.0)
+            except can.CanError as exc:
+                self._blocked(exc, frames[0])
+                return
+            frames.popleft()
+            self.blocked_since_ns = None
+
+    def _blocked(self, exc: can.CanError, msg: can.Message) -> None:
+        now = time.monotonic_ns()
+        if self.blocked_since_ns is None:
+            self.blocked_since_ns = now
+        elif now - self.blocked_since_ns > SEND_TIMEOUT_S * 1e9:
+            text = " ".join(str(exc).split()) or type(exc).__name__
+            raise NodeFailure(f"cannot send 0x{msg.arbitration_id:X} for {SEND_TIMEOUT_S:g} s: "
+                              f"{text}") from None
 
 
 class TaskWatchdog:
@@ -165,12 +354,18 @@ class TaskWatchdog:
 # ---------------------------------------------------------------------------- plant
 def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
               stop: threading.Event, start: StartClock, progress: Progress | None = None,
-              ecu_stop_tick: int | None = None) -> LoopStats:
-    """Run every tick of ``node``; a stall or a send failure ends it with ``st.error`` set."""
+              ecu_stop_tick: int | None = None, rt: RealtimePolicy | None = None) -> LoopStats:
+    """Run every tick of ``node``; a stall or a send failure ends it with ``st.error`` set.
+    Realtime: ``rt`` says how it waits (every period is run, a late one as soon as possible)."""
     st = LoopStats()
     n = node.n_ticks
+    rt = rt or RealtimePolicy()
     t0 = start()
     t_start = time.monotonic_ns()
+    rested = t_start
+    deadline = t0
+    paused = _collector_pause(rt) if not lockstep else False
+    backlog = TxBacklog(bus, st)
     last_progress = t_start
     prev_start = None
     silent_left: int | None = None  # ticks left after the ECU fell silent (unplanned)
@@ -185,16 +380,17 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
                 break
             if not lockstep:
                 deadline = t0 + k * PERIOD_NS
-                _sleep_until(deadline)
-                now = time.monotonic_ns()
+                now, rested = _wake(deadline, rt, st, rested, backlog)
                 st.wakeup.add(now - deadline)
                 if prev_start is not None:
                     st.period(now - prev_start)
-                st.late(now - deadline > PERIOD_NS)
                 prev_start = now
             tx = node.tx_frames(k)
             for msg in tx:
-                _send(bus, msg)
+                if lockstep:
+                    _send(bus, msg)
+                else:
+                    backlog.send(msg)
             for msg, k_rx in rx_pending:
                 log.rx(msg, k_rx)
             rx_pending.clear()
@@ -222,6 +418,10 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
                     node.on_frame(msg, k)
             node.integrate(k)
             st.ticks = k + 1
+            if not lockstep:
+                st.late(time.monotonic_ns() > deadline + PERIOD_NS)
+                if paused:
+                    _collect_young(st)
             if silent_left is not None:
                 silent_left -= 1
                 if silent_left <= 0:
@@ -237,6 +437,7 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
     except NodeFailure as exc:
         st.error = str(exc)
     finally:
+        _collector_resume(paused)
         for msg, k_rx in rx_pending:
             log.rx(msg, k_rx)
         st.wall_s = (time.monotonic_ns() - t_start) / 1e9
@@ -245,9 +446,10 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
 
 # ---------------------------------------------------------------------------- ECU
 def _ecu_tick(node: EcuNode, bus: can.BusABC, st: LoopStats, rx_ns: int,
-              wdg: TaskWatchdog | None) -> None:
+              wdg: TaskWatchdog | None, backlog: TxBacklog | None = None) -> None:
     """Tick, send, and record the task cost and the loop cost (``rx_ns`` of receive work +
-    tick + encode + send; time spent waiting for frames is not work and is not counted)."""
+    tick + encode + send; time spent waiting for frames is not work and is not counted).
+    Realtime: the sends go through ``backlog`` (never wait)."""
     t0 = time.perf_counter_ns()
     if wdg is not None:
         wdg.enter(node.tick_count)
@@ -256,7 +458,10 @@ def _ecu_tick(node: EcuNode, bus: can.BusABC, st: LoopStats, rx_ns: int,
         wdg.leave()
     t1 = time.perf_counter_ns()
     for msg in out:
-        _send(bus, msg)
+        if backlog is not None:
+            backlog.send(msg)
+        else:
+            _send(bus, msg)
     st.task.add(t1 - t0)
     st.loop.add(rx_ns + time.perf_counter_ns() - t0)
     st.ticks += 1
@@ -294,35 +499,42 @@ def run_ecu_lockstep(node: EcuNode, bus: can.BusABC, stop: threading.Event, star
 
 
 def run_ecu_realtime(node: EcuNode, bus: can.BusABC, stop: threading.Event, start: StartClock,
-                     n_ticks: int, wdg: TaskWatchdog | None = None) -> LoopStats:
+                     n_ticks: int, wdg: TaskWatchdog | None = None,
+                     rt: RealtimePolicy | None = None) -> LoopStats:
     """Tick on the deadlines ``t0 + k`` periods, ``n_ticks`` in all (the plant's length)."""
     st = LoopStats()
+    rt = rt or RealtimePolicy()
     t0 = start()
     t_start = time.monotonic_ns()
+    rested = t_start
     prev_start = None
+    paused = _collector_pause(rt)
+    backlog = TxBacklog(bus, st)
     try:
         while not stop.is_set() and not node.stopped and node.tick_count < n_ticks:
-            k = node.tick_count
-            deadline = t0 + k * PERIOD_NS
-            _sleep_until(deadline)
-            now = time.monotonic_ns()
+            deadline = t0 + node.tick_count * PERIOD_NS
+            now, rested = _wake(deadline, rt, st, rested, backlog)
             st.wakeup.add(now - deadline)
             if prev_start is not None:
                 st.period(now - prev_start)
             prev_start = now
-            late = now - deadline
-            if late >= PERIOD_NS:
-                # The timer fired a period or more late: those ticks are lost, not made up.
-                missed = min(late // PERIOD_NS, n_ticks - k)
-                st.missed_periods += missed
-                node.skip(missed)
+            # The timer fired a period or more late: those ticks are lost, not made up.
+            lost = periods_lost(now - deadline, n_ticks - node.tick_count)
+            if lost:
+                st.skipped(lost)
+                node.skip(lost)
                 if node.tick_count >= n_ticks:
                     break
+            period_end = t0 + (node.tick_count + 1) * PERIOD_NS
             while (msg := bus.recv(timeout=0.0)) is not None:
                 node.on_frame(msg)
-            _ecu_tick(node, bus, st, time.monotonic_ns() - now, wdg)
-            st.late(time.monotonic_ns() > deadline + PERIOD_NS or late >= PERIOD_NS)
+            _ecu_tick(node, bus, st, time.monotonic_ns() - now, wdg, backlog)
+            st.late(time.monotonic_ns() > period_end)
+            if paused:
+                _collect_young(st)
     except NodeFailure as exc:
         st.error = str(exc)
+    finally:
+        _collector_resume(paused)
     st.wall_s = (time.monotonic_ns() - t_start) / 1e9
     return st

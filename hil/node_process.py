@@ -2,9 +2,11 @@
 
 Each child reads ``DIR/run_config.json``, opens its own python-can bus, builds its node, prints
 ``READY``, waits for ``GO <t0_ns>`` on stdin, runs and writes its results into DIR (see
-``hil.processes`` for the protocol). SIGTERM stops the loop; the results and the frame log are
-still written. Exit status: 0 done, 1 the node's loop ended with an error, 2 bad invocation, 3
-the ECU's task watchdog fired.
+``hil.processes`` for the protocol). In realtime mode (unless ``--rt off``) it applies its
+real-time means (``hil.rt``) just before READY, once every import is done and the node is
+built, and prints what is in effect as one ``RT <json>`` line before READY. SIGTERM stops the
+loop; the results and the frame log are still written. Exit status: 0 done, 1 the node's loop
+ended with an error, 2 bad invocation, 3 the ECU's task watchdog fired.
 """
 
 from __future__ import annotations
@@ -44,16 +46,24 @@ def main(argv: list[str]) -> int:
 
 
 def _run(role: str, rundir: Path, stop: threading.Event) -> int:
+    import json
+
     from canlayer.transport import open_bus
+    from hil import rt
     from hil.config import RunConfig, setpoints_for
     from hil.nodes import progress_printer, run_ecu_node, run_plant_node
-    from hil.processes import EXIT_WATCHDOG, GO_WORD, READY_LINE, TICK_WORD
+    from hil.processes import EXIT_WATCHDOG, GO_WORD, READY_LINE, RT_WORD, TICK_WORD
 
     cfg = RunConfig.load(rundir)
     bus = open_bus(cfg.interface, cfg.channel)
 
     def ready() -> None:
         print(READY_LINE, flush=True)
+
+    def rt_apply() -> rt.RtMeans:
+        means = rt.apply(role) if cfg.rt_wanted else rt.RtMeans()
+        print(f"{RT_WORD} {json.dumps(means.as_dict())}", flush=True)
+        return means
 
     def start() -> int:
         """Wait for the runner's GO (EOF: the runner went away or stops us)."""
@@ -66,7 +76,8 @@ def _run(role: str, rundir: Path, stop: threading.Event) -> int:
     try:
         if role == "ecu":
             report = run_ecu_node(cfg, bus, stop, start, ready,
-                                  after_watchdog=lambda: os._exit(EXIT_WATCHDOG))
+                                  after_watchdog=lambda: os._exit(EXIT_WATCHDOG),
+                                  rt_apply=rt_apply)
         else:
             setpoints = setpoints_for(cfg, cfg.get_target())
             show = progress_printer()
@@ -75,7 +86,7 @@ def _run(role: str, rundir: Path, stop: threading.Event) -> int:
                 print(f"{TICK_WORD} {k}", flush=True)
                 show(k, n)
 
-            report = run_plant_node(cfg, bus, stop, start, setpoints, ready, progress)
+            report = run_plant_node(cfg, bus, stop, start, setpoints, ready, progress, rt_apply)
     finally:
         bus.shutdown()
     return 1 if report.get("error") else 0

@@ -27,10 +27,12 @@ from hil.config import RunConfig, n_ticks
 from hil.drivers import (
     StartClock,
     TaskWatchdog,
+    realtime_policy,
     run_ecu_lockstep,
     run_ecu_realtime,
     run_plant,
 )
+from hil.rt import RtMeans
 from plant_emulator.faults import ecu_stop_tick
 from plant_emulator.node import PlantNode
 
@@ -39,26 +41,40 @@ ECU_REPORT = "ecu_report.json"
 PLANT_REPORT = "plant_report.json"
 TRACE_PARTS = "trace.parts"  # the trace's chunk files while the plant runs (trace.py)
 
+RtApply = Callable[[], RtMeans]  # applies a process's real-time means (hil.rt), says which
+
+
+def _means(rt_apply: RtApply | None) -> tuple[RtMeans, dict]:
+    """Apply the real-time means (a child process in realtime mode; none in a thread) once the
+    node is built; returns them and their record for the report (with the spin margin used)."""
+    means = rt_apply() if rt_apply is not None else RtMeans()
+    policy = realtime_policy(means.fifo, means.gc_frozen)
+    return means, {**means.as_dict(), "spin_us": policy.spin_ns // 1000}
+
 
 def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: StartClock,
                  ready: Callable[[], None] | None = None,
-                 after_watchdog: Callable[[], None] | None = None) -> dict:
+                 after_watchdog: Callable[[], None] | None = None,
+                 rt_apply: RtApply | None = None) -> dict:
     target = cfg.get_target()
     faults = cfg.parsed_faults(target)
     ecu = make_ecu(target.ecu, target.bus_spec(), cfg.calibration_overrides(target),
                    ecu_stop_tick(faults), ecu_stop_tick(faults, "ecu-hang"))
     path = Path(cfg.out) / ECU_REPORT
+    record: dict = {}
 
     def trip(tick: int) -> None:
         error = (f"ECU watchdog: the firmware task did not return for {WATCHDOG_S:g} s at "
                  f"tick {tick} (hung)")
         write_json(path, {"ecu": ecu.report(), "loop": {"error": error}, "error": error,
-                          "watchdog_tick": tick, "interrupted": False})
+                          "watchdog_tick": tick, "interrupted": False, "rt_means": record})
         if after_watchdog is not None:
             after_watchdog()  # a child process ends here, as a watchdog resets the MCU
         ecu.reset_requested = True  # in a thread: the stuck task is let go
 
     wdg = TaskWatchdog(WATCHDOG_S, trip)
+    means, rec = _means(rt_apply)  # the watchdog's thread exists: it gets its means too
+    record.update(rec)
     if ready is not None:
         ready()  # only once the firmware is built: a start-up failure is seen as one
     n = n_ticks(cfg)
@@ -66,21 +82,24 @@ def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: 
         if cfg.lockstep:
             st = run_ecu_lockstep(ecu, bus, stop, start, n, wdg)
         else:
-            st = run_ecu_realtime(ecu, bus, stop, start, n, wdg)
+            st = run_ecu_realtime(ecu, bus, stop, start, n, wdg,
+                                  realtime_policy(means.fifo, means.gc_frozen))
     finally:
         wdg.close()
     if wdg.tripped_at is not None:  # a thread-mode ECU whose task returned after all
         return json.loads(path.read_text())
     report = {"ecu": ecu.report(), "loop": st.summary(), "error": st.error,
               "interrupted": stop.is_set() and st.ticks < n and not ecu.stopped,
-              "peak_rss_mb": peak_rss_mb()}
+              "peak_rss_mb": peak_rss_mb(), "rt_means": record,
+              "histograms": st.histograms()}
     write_json(path, report)
     return report
 
 
 def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: StartClock,
                    setpoints: Sequence[float], ready: Callable[[], None] | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> dict:
+                   progress: Callable[[int, int], None] | None = None,
+                   rt_apply: RtApply | None = None) -> dict:
     target = cfg.get_target()
     spec = target.bus_spec()
     rundir = Path(cfg.out)
@@ -90,17 +109,19 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
                      trace_dir=rundir / TRACE_PARTS)
     log = FrameLog(rundir / "frames.log", cfg.channel or "hil0", cfg.lockstep,
                    frozenset(spec.by_id))
+    means, record = _means(rt_apply)
     if ready is not None:
         ready()
     try:
-        st = run_plant(node, bus, log, cfg.lockstep, stop, start, progress, ecu_stop_tick(faults))
+        st = run_plant(node, bus, log, cfg.lockstep, stop, start, progress, ecu_stop_tick(faults),
+                       realtime_policy(means.fifo, means.gc_frozen))
     finally:
         log.close()
         node.trace.close(rundir / "trace.npz")
     busload = log.meter.result() if log.meter.n else None
     report = {"plant": node.report(), "loop": st.summary(), "frames_logged": log.count,
               "foreign_frames": log.foreign, "bus_load_measured": busload, "error": st.error,
-              "peak_rss_mb": peak_rss_mb(),
+              "peak_rss_mb": peak_rss_mb(), "rt_means": record, "histograms": st.histograms(),
               "interrupted": stop.is_set() and st.ticks < node.n_ticks}
     write_json(rundir / PLANT_REPORT, report)
     return report

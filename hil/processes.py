@@ -3,7 +3,8 @@ progress, and stop every one on any exit path.
 
 With the ``unix`` or ``socketcan`` transport the ECU and the plant are separate OS processes
 (``python -m hil.node_process ecu|plant RUNDIR``), each with its own python-can bus. The
-protocol on their pipes: a child prints ``READY`` once its node is built and its bus open, then
+protocol on their pipes: a child prints ``RT <json>`` (the real-time means in effect in it,
+``hil.rt``) and ``READY`` once its node is built and its bus open, then
 waits for ``GO <t0_ns>`` on stdin (``t0`` on the system-wide monotonic clock: the common start
 of a realtime run); the plant then prints ``TICK <k>`` about four times a second, the heartbeat
 the runner watches.
@@ -19,6 +20,7 @@ what is left after ``CHILD_STOP_TIMEOUT_S``.
 from __future__ import annotations
 
 import ctypes
+import json
 import os
 import select
 import signal
@@ -30,9 +32,14 @@ from pathlib import Path
 
 CHILD_READY_TIMEOUT_S = 30.0
 CHILD_STOP_TIMEOUT_S = 3.0
+# A node process is one loop on one core: numpy's OpenBLAS worker thread would only compete
+# with it, and mlockall (hil.rt) would lock its stack and its 64 MiB buffer (measured: 179 MiB
+# resident after mlockall with it, 138 MiB without). The nodes do no linear algebra.
+CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1"}
 READY_LINE = "READY"
 GO_WORD = "GO"
 TICK_WORD = "TICK"
+RT_WORD = "RT"
 EXIT_WATCHDOG = 3  # the ECU's task watchdog ended the process
 
 
@@ -74,17 +81,27 @@ class _Lines:
         return [ln.decode(errors="replace").strip() for ln in lines]
 
 
+def _json_or_none(text: str) -> dict | None:
+    try:
+        value = json.loads(text)
+    except ValueError:
+        return None
+    return value if isinstance(value, dict) else None
+
+
 class Children:
     def __init__(self) -> None:
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.lines: dict[str, _Lines] = {}
         self.last_tick = -1
         self.last_beat = time.monotonic()
+        self.rt_means: dict[str, dict | None] = {}  # role: its RT line (what is in effect)
 
     def start(self, role: str, rundir: Path) -> subprocess.Popen[bytes]:
         p = subprocess.Popen(
             [sys.executable, "-m", "hil.node_process", role, str(rundir)],
             stdout=subprocess.PIPE, stdin=subprocess.PIPE, preexec_fn=_child_setup,
+            env={**CHILD_ENV, **os.environ},  # the user's own setting wins
         )
         self.procs[role] = p
         assert p.stdout is not None
@@ -100,6 +117,9 @@ class Children:
             if stop is not None and stop.is_set():
                 return False
             for line in self.lines[role].read(0.1):
+                word, _, value = line.partition(" ")
+                if word == RT_WORD:
+                    self.rt_means[role] = _json_or_none(value)
                 if line == READY_LINE:
                     return True
             if self.lines[role].eof or p.poll() is not None:

@@ -1,4 +1,5 @@
-"""A run's results: ``metrics.json`` from the node reports and the trace, and ``plot.png``.
+"""A run's results: ``metrics.json`` from the node reports and the trace, ``plot.png``, and for
+a realtime run ``timing.png`` (``hil.timing_plot``).
 
 The generic part (timing, bus load, COM counters, ECU state and DTCs) is the same for every
 target; the target adds its own metrics (``Target.metrics``) and draws its plot. ECU states are
@@ -66,6 +67,25 @@ def ecu_states(target: Target, spec: BusSpec) -> dict[str, int]:
     return {name: value for value, name in spec.choices(message, signal).items()}
 
 
+TIMING_QUANTILES = ("p50", "p99", "p999", "max")
+
+
+def loop_timing(role: str, loop: Mapping) -> dict:
+    """One node's realtime timing under consistent keys ``<what>_<role>``: deadline misses,
+    missed (skipped) periods, the longest run of consecutive misses, period jitter and wake-up
+    latency (tick start minus its deadline) p50/p99/p99.9/max in us (None: not measured)."""
+    out = {f"deadline_misses_{role}": loop.get("deadline_misses", 0),
+           f"missed_periods_{role}": loop.get("missed_periods", 0),
+           f"max_miss_run_{role}": loop.get("max_miss_run", 0),
+           f"forced_yields_{role}": loop.get("forced_yields", 0),
+           f"tx_dropped_{role}": loop.get("tx_dropped", 0),
+           f"tx_backlog_max_{role}": loop.get("tx_backlog_max", 0)}
+    for q in TIMING_QUANTILES:
+        out[f"period_jitter_{q}_us_{role}"] = loop.get(f"period_jitter_{q}_us")
+        out[f"wakeup_latency_{q}_us_{role}"] = loop.get(f"wakeup_{q}_us")
+    return out
+
+
 def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path) -> dict:
     tr = load_trace(rundir)
     ecu = read_report(rundir / "ecu_report.json")
@@ -78,6 +98,10 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
     dbc_load = bus_load_from_dbc(spec, lockstep=cfg.lockstep)
     return {
         **own,
+        **loop_timing("ecu", eloop),
+        **loop_timing("plant", ploop),
+        "rt": cfg.rt,
+        "rt_means": {"ecu": ecu.get("rt_means"), "plant": plant.get("rt_means")},
         "deadline_misses": eloop.get("deadline_misses", 0) + ploop.get("deadline_misses", 0),
         "deadline_misses_ecu": eloop.get("deadline_misses", 0),
         "deadline_misses_plant": ploop.get("deadline_misses", 0),
@@ -85,7 +109,9 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "period_jitter_p99_us": eloop.get("period_jitter_p99_us"),
         "period_jitter_p999_us": eloop.get("period_jitter_p999_us"),
         "period_jitter_max_us": eloop.get("period_jitter_max_us"),
+        "wakeup_latency_p50_us": eloop.get("wakeup_p50_us"),
         "wakeup_latency_p99_us": eloop.get("wakeup_p99_us"),
+        "wakeup_latency_p999_us": eloop.get("wakeup_p999_us"),
         "wakeup_latency_max_us": eloop.get("wakeup_max_us"),
         "missed_periods_ecu": eloop.get("missed_periods", 0),
         "max_miss_run_ecu": eloop.get("max_miss_run", 0),
@@ -142,3 +168,13 @@ def write_plot(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path) -> N
     title = (f"{target.name.upper()} {cfg.profile_csv or cfg.profile}, {cfg.mode}, "
              f"{cfg.interface}{', ' + opts if opts else ''}, seed {cfg.seed}")
     target.plot(tr, rundir / "plot.png", title, ecu_states(target, spec))
+
+
+def write_timing_plot(cfg: RunConfig, rundir: Path) -> None:
+    """``timing.png``: wake-up latency and period jitter histograms of both nodes (realtime)."""
+    from hil.timing_plot import plot_timing
+
+    reports = {role: read_report(rundir / f"{role}_report.json") for role in ("ecu", "plant")}
+    title = (f"{cfg.target.upper()} realtime, {cfg.interface}, {cfg.duration_s:g} s, "
+             f"--rt {cfg.rt}")
+    plot_timing(reports, rundir / "timing.png", title)

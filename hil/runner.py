@@ -38,14 +38,18 @@ from hil.nodes import (
     write_json,
 )
 from hil.processes import ChildError, Children
-from hil.results import assemble_metrics, load_trace, read_report, write_plot
+from hil.results import assemble_metrics, load_trace, read_report, write_plot, write_timing_plot
+from hil.rt import fallback_note
 from hil.targets import Target
 from plant_emulator.faults import ecu_stop_tick
 
 STALL_S = 3.0  # no plant heartbeat for this long: the plant is stopped or stuck
 START_DELAY_S = 0.1  # between GO and the common start time (both children are waiting)
 STALE_RESULTS = ("metrics.json", ECU_REPORT, PLANT_REPORT, "trace.npz", "frames.log",
-                 "plot.png", "bus.dbc", "run_config.json")
+                 "plot.png", "timing.png", "bus.dbc", "run_config.json")
+THREADS_NOTE = ("real-time means unavailable, running without them: the virtual transport runs "
+                "both nodes as threads of this process (--transport unix or socketcan runs them "
+                "as processes, with the means)")
 
 __all__ = ["RunConfig", "RunError", "RunFailed", "RunInterrupted", "load_trace", "run"]
 
@@ -71,8 +75,9 @@ def overall_deadline_s(cfg: RunConfig) -> float:
 
 
 def _run_processes(cfg: RunConfig, target: Target, rundir: Path,
-                   stop: threading.Event) -> str | None:
-    """Run the two children; returns the reason the run failed (None: it completed)."""
+                   stop: threading.Event, announce: bool = False) -> str | None:
+    """Run the two children; returns the reason the run failed (None: it completed).
+    ``announce``: one ``note:`` line on stderr for the real-time means a child could not have."""
     kids = Children()
     n = n_ticks(cfg)
     stops_itself = ecu_stop_tick(cfg.parsed_faults(target)) is not None
@@ -81,6 +86,9 @@ def _run_processes(cfg: RunConfig, target: Target, rundir: Path,
         plant = kids.start("plant", rundir)
         if not (kids.wait_ready("ecu", stop) and kids.wait_ready("plant", stop)):
             return None  # interrupted during start-up
+        note = fallback_note(kids.rt_means) if cfg.rt_wanted else None
+        if announce and note:
+            print(f"note: {note}", file=sys.stderr, flush=True)
         kids.go(time.monotonic_ns() + int(START_DELAY_S * 1e9))
         t_end = time.monotonic() + overall_deadline_s(cfg)
         while plant.poll() is None:
@@ -168,6 +176,10 @@ def _failure(cfg: RunConfig, rundir: Path, stopped: bool, reason: str | None,
         return reason
     plant = _read(rundir / PLANT_REPORT)
     ecu = _read(rundir / ECU_REPORT)
+    if ecu is not None and ecu.get("watchdog_tick") is not None:
+        # the root cause: in realtime a hung ECU stops reading, and the plant's sends to it
+        # time out (SEND_TIMEOUT_S) before the watchdog (WATCHDOG_S) ends the ECU
+        return ecu["error"]
     if plant is None:
         return "plant_report.json missing: the plant process did not finish"
     if plant.get("error"):
@@ -224,6 +236,8 @@ def run(cfg: RunConfig, announce: bool = False) -> dict:
         print(f"bus: {cfg.interface} channel {cfg.channel}{hint}", file=sys.stderr)
         if cfg.bus_note:
             print(f"note: {cfg.bus_note}", file=sys.stderr)
+        if cfg.rt_wanted and cfg.interface == "virtual":
+            print(f"note: {THREADS_NOTE}", file=sys.stderr)
     cfg.save(rundir)
     (rundir / "bus.dbc").write_text(spec.merged_dbc_text())
     stop = threading.Event()
@@ -238,7 +252,7 @@ def run(cfg: RunConfig, announce: bool = False) -> dict:
         if cfg.interface == "virtual":
             reason = _run_threads(cfg, setpoints, stop)
         else:
-            reason = _run_processes(cfg, target, rundir, stop)
+            reason = _run_processes(cfg, target, rundir, stop, announce)
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -257,6 +271,11 @@ def run(cfg: RunConfig, announce: bool = False) -> dict:
             write_plot(cfg, target, spec, rundir)
         except (OSError, ValueError, KeyError):
             pass  # a partial trace too short to draw is not the run's failure
+    if cfg.plot and not cfg.lockstep:
+        try:
+            write_timing_plot(cfg, rundir)
+        except (OSError, ValueError, KeyError, RunError):
+            pass  # no report, or no histogram in it (a run stopped at start-up)
     if stop.is_set():
         raise RunInterrupted(f"interrupted; partial results in {rundir}/")
     if failure is not None:
