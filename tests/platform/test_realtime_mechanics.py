@@ -125,7 +125,7 @@ def check_live_against_record(live: dict, record: dict, runner_cpus: set[int]) -
         assert live["priority"] == rt.FIFO_PRIORITY
         # the other Python threads (the ECU's task watchdog) one above: they preempt the task
         others = [t for t in live["threads"] if t[0] == os.SCHED_FIFO and t[1] != rt.FIFO_PRIORITY]
-        assert all(t[1] == rt.HELPER_PRIORITY for t in others), live
+        assert all(t[1] == rt.FIFO_PRIORITY + 1 for t in others), live
     assert live["cpus"] == ({record["cpu"]} if record["cpu"] is not None else runner_cpus)
     assert (live["vmlck_kb"] > 0) == record["mlockall"], (live, record)
     assert record["gc"] in ("frozen", "on")
@@ -146,6 +146,12 @@ def longest_run(mask: np.ndarray) -> tuple[int, int]:
 
 
 # ---------------------------------------------------------------------------- pure parts
+def test_the_priorities_sit_below_the_kernels_interrupt_threads() -> None:
+    """Threaded IRQ handlers run at SCHED_FIFO 50 (the kernel's default): the loop below them
+    (never holding up an interrupt thread with its spin), the watchdog one above the loop."""
+    assert rt.FIFO_PRIORITY == 49 and rt.HELPER_PRIORITY == rt.FIFO_PRIORITY + 1 == 50
+
+
 def test_the_ecu_and_the_plant_get_a_cpu_each() -> None:
     assert rt.cpu_for("ecu", {0, 1}) == 1 and rt.cpu_for("plant", {0, 1}) == 0
     assert rt.cpu_for("ecu", {0, 2, 5, 7}) == 7 and rt.cpu_for("plant", {0, 2, 5, 7}) == 5
@@ -204,7 +210,7 @@ def test_apply_gives_the_loop_and_its_helper_threads_their_means(monkeypatch) ->
     assert means.as_dict() == {"sched": f"SCHED_FIFO {rt.FIFO_PRIORITY}", "cpu": 0,
                                "mlockall": True, "gc": "frozen", "unavailable": {}}
     assert ("sched", 0, rt.FIFO_PRIORITY) in calls and ("cpu", 0, {0}) in calls
-    assert ("sched", helper.native_id, rt.HELPER_PRIORITY) in calls
+    assert ("sched", helper.native_id, rt.FIFO_PRIORITY + 1) in calls
     assert ("cpu", helper.native_id, {0}) in calls
 
 
@@ -313,8 +319,9 @@ def test_a_realtime_tick_creates_no_reference_cycle(tmp_path: Path) -> None:
         barrier.wait()
         return t0["ns"]
 
-    # the drivers must not touch the collector here: this test holds it off for both threads
-    keep = RealtimePolicy(collector_off=False)
+    # the drivers must not touch the collector here: this test holds it off for both threads;
+    # no spin: two threads of one process spinning would pass the GIL only every 5 ms
+    keep = RealtimePolicy(spin_ns=0, collector_off=False)
     th = threading.Thread(target=lambda: ecu_stats.append(
         run_ecu_realtime(ecu, ecu_bus, stop, start, n, None, keep)))
     was_enabled = gc.isenabled()
@@ -332,6 +339,7 @@ def test_a_realtime_tick_creates_no_reference_cycle(tmp_path: Path) -> None:
         plant.trace.close(tmp_path / "trace.npz")
         ecu_bus.shutdown()
         plant_bus.shutdown()
+    assert st.error is None and ecu_stats[0].error is None
     assert st.ticks == n and ecu_stats[0].ticks + ecu_stats[0].missed_periods == n
     assert unreachable == 0
     assert young < GC_YOUNG_LIMIT // 10
