@@ -38,6 +38,7 @@ from clihelp import (
     assert_clean_exit,
     env,
     error_lines,
+    gone,
     hil,
     start_hil,
     wait_running,
@@ -458,6 +459,25 @@ def test_sigterm_stops_a_sched_fifo_run_cleanly(tmp_path: Path) -> None:
     for role in ("ecu", "plant"):
         report = json.loads((out / f"{role}_report.json").read_text())
         assert report["interrupted"] is True and report["rt_means"] == m["rt_means"][role]
+
+
+def test_a_killed_runner_takes_its_sched_fifo_children_with_it(tmp_path: Path) -> None:
+    """SIGKILL to the runner (no handler runs, its pipes close): each SCHED_FIFO child gets its
+    parent-death SIGTERM and stops; none is left spinning on a core."""
+    out = tmp_path / "o"
+    p = start_hil("run", "etb", "--mode", "realtime", "--transport", "unix", "--duration", "60",
+                  "--no-plot", "--out", str(out), env=env(tmp_path))
+    try:
+        kids = wait_running(p, out / "frames.log")
+    finally:
+        p.kill()
+        p.communicate()
+    t_end = time.monotonic() + 30.0  # a hang guard, not a speed bound
+    while time.monotonic() < t_end and not all(gone(k) for k in kids.values()):
+        time.sleep(0.1)
+    assert all(gone(k) for k in kids.values()), kids
+    for role in ("ecu", "plant"):
+        assert json.loads((out / f"{role}_report.json").read_text())["interrupted"] is True
 
 
 def test_the_task_watchdog_catches_a_hung_task_under_sched_fifo(tmp_path: Path) -> None:
