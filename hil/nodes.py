@@ -33,10 +33,12 @@ from hil.config import RunConfig, n_ticks
 from hil.drivers import (
     StartClock,
     TaskWatchdog,
+    realtime_policy,
     run_ecu_lockstep,
     run_ecu_realtime,
     run_plant,
 )
+from hil.rt import RtMeans
 from plant_emulator.faults import ecu_stop_tick, frame_faults
 from plant_emulator.node import PlantNode
 
@@ -45,26 +47,40 @@ ECU_REPORT = "ecu_report.json"
 PLANT_REPORT = "plant_report.json"
 TRACE_PARTS = "trace.parts"  # the trace's chunk files while the plant runs (trace.py)
 
+RtApply = Callable[[], RtMeans]  # applies a process's real-time means (hil.rt), says which
+
+
+def _means(rt_apply: RtApply | None) -> tuple[RtMeans, dict]:
+    """Apply the real-time means (a child process in realtime mode; none in a thread) once the
+    node is built; returns them and their record for the report (with the spin margin used)."""
+    means = rt_apply() if rt_apply is not None else RtMeans()
+    policy = realtime_policy(means.fifo, means.gc_frozen)
+    return means, {**means.as_dict(), "spin_us": policy.spin_ns // 1000}
+
 
 def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: StartClock,
                  ready: Callable[[], None] | None = None,
-                 after_watchdog: Callable[[], None] | None = None) -> dict:
+                 after_watchdog: Callable[[], None] | None = None,
+                 rt_apply: RtApply | None = None) -> dict:
     target = cfg.get_target()
     faults = cfg.parsed_faults(target)
     ecu = make_ecu(target.ecu, target.bus_spec(), cfg.calibration_overrides(target),
                    ecu_stop_tick(faults), ecu_stop_tick(faults, "ecu-hang"))
     path = Path(cfg.out) / ECU_REPORT
+    record: dict = {}
 
     def trip(tick: int) -> None:
         error = (f"ECU watchdog: the firmware task did not return for {WATCHDOG_S:g} s at "
                  f"tick {tick} (hung)")
         write_json(path, {"ecu": ecu.report(), "loop": {"error": error}, "error": error,
-                          "watchdog_tick": tick, "interrupted": False})
+                          "watchdog_tick": tick, "interrupted": False, "rt_means": record})
         if after_watchdog is not None:
             after_watchdog()  # a child process ends here, as a watchdog resets the MCU
         ecu.reset_requested = True  # in a thread: the stuck task is let go
 
     wdg = TaskWatchdog(WATCHDOG_S, trip)
+    means, rec = _means(rt_apply)  # the watchdog's thread exists: it gets its means too
+    record.update(rec)
     if ready is not None:
         ready()  # only once the firmware is built: a start-up failure is seen as one
     n = n_ticks(cfg)
@@ -72,14 +88,16 @@ def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: 
         if cfg.lockstep:
             st = run_ecu_lockstep(ecu, bus, stop, start, n, wdg)
         else:
-            st = run_ecu_realtime(ecu, bus, stop, start, n, wdg)
+            st = run_ecu_realtime(ecu, bus, stop, start, n, wdg,
+                                  realtime_policy(means.fifo, means.gc_frozen))
     finally:
         wdg.close()
     if wdg.tripped_at is not None:  # a thread-mode ECU whose task returned after all
         return json.loads(path.read_text())
     report = {"ecu": ecu.report(), "loop": st.summary(), "error": st.error,
               "interrupted": stop.is_set() and st.ticks < n and not ecu.stopped,
-              "peak_rss_mb": peak_rss_mb()}
+              "peak_rss_mb": peak_rss_mb(), "rt_means": record,
+              "histograms": st.histograms()}
     write_json(path, report)
     return report
 
@@ -114,7 +132,8 @@ class ShadowReceiver:
 def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: StartClock,
                    setpoints: Sequence[float], ready: Callable[[], None] | None = None,
                    progress: Callable[[int, int], None] | None = None,
-                   alive: Callable[[], None] | None = None) -> dict:
+                   alive: Callable[[], None] | None = None,
+                   rt_apply: RtApply | None = None) -> dict:
     """Run the plant node; ``progress(k, n)`` after ticks, ``alive()`` while it packs its trace
     after the last one (seconds for a long run)."""
     target = cfg.get_target()
@@ -127,11 +146,13 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
     log = FrameLog(rundir / "frames.log", cfg.channel or "hil0", cfg.lockstep,
                    frozenset(spec.by_id))
     shadow = ShadowReceiver(cfg) if cfg.lockstep else None
+    means, record = _means(rt_apply)
     if ready is not None:
         ready()
     try:
         st = run_plant(node, bus, log, cfg.lockstep, stop, start, progress, ecu_stop_tick(faults),
-                       shadow if shadow is not None and shadow.needed else None)
+                       shadow if shadow is not None and shadow.needed else None,
+                       realtime_policy(means.fifo, means.gc_frozen))
     finally:
         log.close()
         node.trace.close(rundir / "trace.npz", alive)
@@ -139,7 +160,7 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
     report = {"plant": node.report(), "loop": st.summary(), "frames_logged": log.count,
               "foreign_frames": log.foreign, "bus_load_measured": busload, "error": st.error,
               "shadow": shadow.report() if shadow is not None else None,
-              "peak_rss_mb": peak_rss_mb(),
+              "peak_rss_mb": peak_rss_mb(), "rt_means": record, "histograms": st.histograms(),
               "interrupted": stop.is_set() and st.ticks < node.n_ticks}
     write_json(rundir / PLANT_REPORT, report)
     return report
