@@ -73,10 +73,21 @@ def main(argv: list[str] | None = None) -> int:
     interpreter itself starts, Python's own defaults apply)."""
     signal.signal(signal.SIGTERM, _interrupt)
     try:
-        return _main(argv)
+        status = _main(argv)
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
-        return 130
+        status = 130
+    if status == 130:
+        _ignore_signals()
+    return status
+
+
+def _ignore_signals() -> None:
+    """Interrupted and about to exit 130: a second Ctrl-C (or a signal still on its way) must
+    not turn the exit status into death by signal. Python puts the default action back on
+    handled signals when it finalises; an ignored signal stays ignored."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
 
 
 def _main(argv: list[str] | None) -> int:

@@ -40,6 +40,7 @@ import can
 
 from canlayer.framelog import FrameLog
 from canlayer.timebase import TICK_NS
+from canlayer.transport.unixcan import MEMBER_QUEUE_FRAMES, UnixCanBus
 from firmware.node import EcuNode
 from hil.timing import Histogram
 from plant_emulator.node import PlantNode
@@ -72,9 +73,10 @@ YIELD_NS = 10_000_000
 GC_YOUNG_LIMIT = 5_000
 # Realtime sends (TxBacklog): frames that wait for a stalled peer, at most. A SocketCAN socket's
 # default receive buffer (net.core.rmem_default 212992 B, ~0.9 kB per CAN frame's buffer) holds
-# about 230; 256 is ~70 ms of the plant's frames. While frames wait the loop's sleep is cut in
-# slices this long, so that they go out soon after the peer reads again.
-SEND_BACKLOG_FRAMES = 256
+# about 230; 256 is ~70 ms of the plant's frames (unixcan keeps one queue this deep per member
+# instead, so it is its constant). While frames wait the loop's sleep is cut in slices this
+# long, so that they go out soon after the peer reads again.
+SEND_BACKLOG_FRAMES = MEMBER_QUEUE_FRAMES
 FLUSH_SLICE_NS = 100_000
 PROGRESS_EVERY_S = 0.25
 
@@ -196,9 +198,9 @@ def _sleep_until(deadline_ns: int, spin_ns: int = SPIN_NS,
             return slept
         if left > spin_ns:
             sleep_ns = left - spin_ns
-            if backlog is not None and backlog.frames:
+            if backlog is not None and backlog.waiting:
                 backlog.flush()
-                if backlog.frames:
+                if backlog.waiting:
                     sleep_ns = min(sleep_ns, FLUSH_SLICE_NS)
             time.sleep(sleep_ns / 1e9)
             slept = True
@@ -265,24 +267,44 @@ class TxBacklog:
     """Realtime sends that never wait for a peer, and lose nothing a stall of up to
     ``SEND_BACKLOG_FRAMES`` frames would not lose on a SocketCAN bus.
 
-    A frame a peer's receive queue cannot take now (the unixcan queue holds 11 datagrams: a
-    3 ms stall of the ECU fills it) waits here, in order, and is handed over by the next send or
-    by the loop's sleep (``_sleep_until`` flushes every ``FLUSH_SLICE_NS`` while frames wait).
-    A full backlog drops its oldest frame (``st.tx_dropped``: the stalled receiver's overrun;
-    its E2E check sees the gap). A peer that has taken nothing for ``SEND_TIMEOUT_S`` stopped
-    reading: NodeFailure, with the transport's words. (A retry goes to every member again: a
-    third, slow member on a shared bus can make the others see a repeated frame.)
+    On ``unixcan`` the transport queues per member (``send(msg, timeout=0)``, see
+    ``MEMBER_QUEUE_FRAMES``): a frame goes at once to every member with room and waits only for
+    the others, so a slow third member (a logger, ``cantools monitor``) loses its own frames
+    and never the ECU's or the plant's; a full member queue drops its oldest frame for that
+    member (``st.tx_dropped``), and a member that has taken nothing for ``SEND_TIMEOUT_S``
+    stopped reading: NodeFailure.
+
+    Other transports (SocketCAN: a send fails only when the interface's transmit queue is
+    full): a frame the bus cannot take now waits here, in order, and is handed over by the next
+    send or by the loop's sleep (``_sleep_until`` flushes every ``FLUSH_SLICE_NS`` while frames
+    wait). A full backlog drops its oldest frame (``st.tx_dropped``; the receivers' E2E checks
+    see the gap); nothing taken for ``SEND_TIMEOUT_S``: NodeFailure, with the transport's words.
+    ``on_sent`` sees each frame when it is handed over (the plant logs it then: a dropped frame
+    is not in ``frames.log``).
     """
 
-    __slots__ = ("bus", "st", "frames", "blocked_since_ns")
+    __slots__ = ("bus", "st", "frames", "blocked_since_ns", "on_sent", "queued")
 
-    def __init__(self, bus: can.BusABC, st: LoopStats) -> None:
+    def __init__(self, bus: can.BusABC, st: LoopStats,
+                 on_sent: Callable[[can.Message], None] | None = None) -> None:
         self.bus = bus
         self.st = st
+        self.on_sent = on_sent  # each frame once it is on the bus (a dropped one never is)
         self.frames: deque[can.Message] = deque()
         self.blocked_since_ns: int | None = None
+        # a transport that queues per member (unixcan): a slow member loses only its own
+        # frames there, so this backlog (which holds a frame back from every member) is unused
+        self.queued = isinstance(bus, UnixCanBus)
+
+    @property
+    def waiting(self) -> bool:
+        """Frames wait for a peer (the loop's sleep hands them over in slices)."""
+        return self.bus.flush_tx() if self.queued else bool(self.frames)  # type: ignore[attr-defined]
 
     def send(self, msg: can.Message) -> None:
+        if self.queued:
+            self._send_queued(msg)
+            return
         if len(self.frames) >= SEND_BACKLOG_FRAMES:
             self.frames.popleft()
             self.st.tx_dropped += 1
@@ -290,8 +312,23 @@ class TxBacklog:
         self.st.tx_backlog_max = max(self.st.tx_backlog_max, len(self.frames))
         self.flush()
 
+    def _send_queued(self, msg: can.Message) -> None:
+        bus: UnixCanBus = self.bus  # type: ignore[assignment]
+        bus.send(msg, timeout=0.0)  # never raises for a full member: queued for it
+        if self.on_sent is not None:
+            self.on_sent(msg)
+        self.st.tx_dropped = sum(bus.overruns.values())
+        self.st.tx_backlog_max = bus.pending_max
+        name = bus.stalled_member(SEND_TIMEOUT_S)
+        if name is not None:
+            raise NodeFailure(f"cannot send 0x{msg.arbitration_id:X}: member {name} on "
+                              f"{bus.channel!r} has taken no frame for {SEND_TIMEOUT_S:g} s")
+
     def flush(self) -> None:
         """Hand over what the peers take now, oldest first; never waits."""
+        if self.queued:
+            self.bus.flush_tx()  # type: ignore[attr-defined]
+            return
         frames = self.frames
         while frames:
             try:
@@ -299,8 +336,10 @@ class TxBacklog:
             except can.CanError as exc:
                 self._blocked(exc, frames[0])
                 return
-            frames.popleft()
+            sent = frames.popleft()
             self.blocked_since_ns = None
+            if self.on_sent is not None:
+                self.on_sent(sent)
 
     def _blocked(self, exc: can.CanError, msg: can.Message) -> None:
         now = time.monotonic_ns()
@@ -368,7 +407,9 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
     rested = t_start
     deadline = t0
     paused = _collector_pause(rt) if not lockstep else False
-    backlog = TxBacklog(bus, st)
+    # realtime: a frame is logged when it goes on the bus, so one the backlog drops is not
+    # in frames.log (FrameLog stamps a realtime frame with the wall clock: no tick needed)
+    backlog = TxBacklog(bus, st, lambda m: log.tx(m, 0))
     last_progress = t_start
     prev_start = None
     silent_left: int | None = None  # ticks left after the ECU fell silent (unplanned)
@@ -389,18 +430,20 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
                     st.period(now - prev_start)
                 prev_start = now
             tx = node.tx_frames(k)
-            for msg in tx:
-                if lockstep:
+            if lockstep:
+                for msg in tx:
                     _send(bus, msg)
-                else:
-                    backlog.send(msg)
-            if sent is not None:
-                sent(tx, k)
+                if sent is not None:
+                    sent(tx, k)
             for msg, k_rx, own in rx_pending:
                 log.rx(msg, k_rx, own)
             rx_pending.clear()
-            for msg in tx:
-                log.tx(msg, k)
+            if lockstep:
+                for msg in tx:
+                    log.tx(msg, k)
+            else:
+                for msg in tx:
+                    backlog.send(msg)
             if waiting:
                 t_guard = time.monotonic() + LOCKSTEP_GUARD_S
                 while not stop.is_set():
@@ -440,6 +483,13 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
                 if now - last_progress > PROGRESS_EVERY_S * 1e9 or k + 1 == n:
                     last_progress = now
                     progress(k + 1, n)
+        if not lockstep and st.ticks == n and not stop.is_set():
+            # the ECU's frames of the last tick arrive after the plant's last read: one period
+            # more for them, so that frames.log holds every frame of the run's ticks
+            _sleep_until(t0 + n * PERIOD_NS, rt.spin_ns, backlog)
+            while (msg := bus.recv(timeout=0.0)) is not None:
+                node.on_frame(msg, n - 1)
+                rx_pending.append((msg, n - 1, node.last_rx_own))
     except NodeFailure as exc:
         st.error = str(exc)
     finally:

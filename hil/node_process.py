@@ -57,12 +57,25 @@ def _run(role: str, rundir: Path, stop: threading.Event) -> int:
     cfg = RunConfig.load(rundir)
     bus = open_bus(cfg.interface, cfg.channel)
 
+    runner_gone = [False]
+
+    def tell(line: str) -> None:
+        """A line to the runner. A runner that is gone (killed: its pipe closed) stops the
+        node, which still writes its report and trace; it must not die of the broken pipe."""
+        if runner_gone[0]:
+            return
+        try:
+            print(line, flush=True)
+        except (BrokenPipeError, OSError):
+            runner_gone[0] = True
+            stop.set()
+
     def ready() -> None:
-        print(READY_LINE, flush=True)
+        tell(READY_LINE)
 
     def rt_apply() -> rt.RtMeans:
         means = rt.apply(role) if cfg.rt_wanted else rt.RtMeans()
-        print(f"{RT_WORD} {json.dumps(means.as_dict())}", flush=True)
+        tell(f"{RT_WORD} {json.dumps(means.as_dict())}")
         return means
 
     def start() -> int:
@@ -85,11 +98,15 @@ def _run(role: str, rundir: Path, stop: threading.Event) -> int:
 
             def progress(k: int, n: int) -> None:
                 ticks[0] = k
-                print(f"{TICK_WORD} {k}", flush=True)
-                show(k, n)
+                tell(f"{TICK_WORD} {k}")
+                if not runner_gone[0]:
+                    try:
+                        show(k, n)
+                    except OSError:
+                        runner_gone[0] = True
 
             def alive() -> None:  # the runner's stall watch counts any heartbeat
-                print(f"{TICK_WORD} {ticks[0]}", flush=True)
+                tell(f"{TICK_WORD} {ticks[0]}")
 
             report = run_plant_node(cfg, bus, stop, start, setpoints, ready, progress, alive,
                                     rt_apply)

@@ -33,8 +33,9 @@ start-up in the software-emulated VM (python imports numpy and cantools there at
   ``rx_filtered_ecu_by_kind.format``; an id the ECU does not receive
   ``.id``; a wrong length ``.length``; the rest fails E2E (``frames_rejected``). Plant: a frame
   of a message it receives, standard, data, right length, fails E2E
-  (``frames_rejected_by_plant_all``); every other one is ``rx_filtered_plant``. Frame log: the
-  29-bit, error and unknown-id frames are ``foreign_frames``; every frame is logged
+  (``frames_rejected_by_plant_all``); every other one is ``rx_filtered_plant``. Frame log: a
+  frame is ``foreign_frames`` unless the plant's COM accepted it or it is a standard data
+  frame of a bus message the plant neither receives nor sends; every frame is logged
   (``frames_logged``), and candump saw as many frames as the plant logged;
 * the injection ended while the run was still going (so every frame was read).
 
@@ -144,6 +145,7 @@ class Bus(NamedTuple):
     sync: MessageSpec  # the bench's lockstep trigger
     ecu_rx: dict[int, MessageSpec]  # what the ECU's COM receives (the sync excluded)
     plant_rx: dict[int, MessageSpec]  # what the plant's COM receives
+    plant_tx: frozenset[int]  # what the plant sends (the lockstep sync included)
     e2e_dtc: dict[str, tuple[str, bool]]  # message -> (its E2E DTC, whether it forces LIMP)
 
 
@@ -153,6 +155,7 @@ def bus_of(target: Target) -> Bus:
     ecu_rx = {m.frame_id: m for m in spec.received_by([target.ecu.node])
               if BENCH_NODE not in m.senders}
     plant_rx = {m.frame_id: m for m in spec.received_by(target.plant.nodes)}
+    plant_tx = frozenset(m.frame_id for m in spec.tx_order((*target.plant.nodes, BENCH_NODE)))
     app = importlib.import_module(target.ecu.app_class.__module__)
     limp_mask = getattr(app, "LIMP_DTC_MASK", 0xFFFF)
     e2e_dtc = {}
@@ -160,7 +163,7 @@ def bus_of(target: Target) -> Bus:
         for m in ecu_rx.values():
             if name.endswith("_E2E") and reason.startswith(f"{m.name} "):
                 e2e_dtc[m.name] = (name, bool(limp_mask >> bit & 1))
-    return Bus(spec, syncs[0], ecu_rx, plant_rx, e2e_dtc)
+    return Bus(spec, syncs[0], ecu_rx, plant_rx, plant_tx, e2e_dtc)
 
 
 # ----------------------------------------------------------------------------- plan
@@ -204,7 +207,11 @@ def expected(frames: Iterable[Frame], bus: Bus) -> Expected:
     for f in frames:
         plain = not (f.extended or f.remote or f.error)  # a standard data frame
         c["frames_logged"] += 1
-        if f.extended or f.error or f.can_id not in known:
+        # the plant's frame log: foreign unless its COM took it (never, unless lucky) or it is
+        # a data frame of a message of the bus that the plant neither receives nor sends
+        unsupervised = (plain and f.can_id in known and f.can_id not in bus.plant_rx
+                        and f.can_id not in bus.plant_tx)
+        if not unsupervised:
             c["foreign_frames"] += 1
         # ECU
         if not (f.extended or f.error) and f.can_id == bus.sync.frame_id:

@@ -63,6 +63,12 @@ _SETTLE_NS = 100_000_000
 #: sun_path is 108 bytes including the terminating NUL.
 _MAX_SUN_PATH = 107
 
+#: A non-blocking send (``timeout=0``) queues what a member cannot take now, per member, this
+#: many frames deep (the kernel queue of a datagram socket holds only ~11): the depth of a
+#: SocketCAN socket's receive queue in frames, about. A full queue drops its oldest frame, for
+#: that member alone (its overrun), as a CAN controller's full FIFO does.
+MEMBER_QUEUE_FRAMES = 256
+
 _counter = itertools.count()
 _MSG_DONTWAIT = socket.MSG_DONTWAIT
 _POLLIN = select.POLLIN
@@ -224,6 +230,15 @@ class UnixCanBus(can.BusABC):
         self._rxq: collections.deque[can.Message] = collections.deque()
         self._rx_lock = threading.Lock()
         self._tx_lock = threading.Lock()
+        # A send that timed out part-way: its datagram and the members that took it, so that
+        # the sender's retry of the same frame skips them (see send()).
+        self._partial: tuple[bytes, set[str]] | None = None
+        # Non-blocking sends: what each member could not take yet, and since when it has
+        # taken nothing (monotonic s); frames dropped from full queues, per member.
+        self._pending: dict[str, collections.deque[bytes]] = {}
+        self._pending_since: dict[str, float] = {}
+        self.overruns: collections.Counter[str] = collections.Counter()
+        self.pending_max = 0
         self._wake_pending = False
         self._rxbuf = bytearray(_WIRE_SIZE + 1)
         self._poller = select.poll()
@@ -331,6 +346,12 @@ class UnixCanBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Deliver ``msg`` to every other member; block while a member's queue is full.
 
+        A frame on a CAN bus reaches each receiver once. If a send times out part-way (one
+        member's queue full), the members before it already have the frame; when the sender
+        retries that same frame (the next send carries the same bytes) they are skipped, so
+        they never see it twice (a repeated E2E counter, a duplicate in a log). Any other frame
+        ends the retry: the members that missed the frame have lost it, as an overrun would.
+
         :raises can.CanOperationError: if ``timeout`` expires before every member took the frame.
         """
         if self._is_shutdown:
@@ -338,16 +359,98 @@ class UnixCanBus(can.BusABC):
         data = _encode(msg)
         with self._tx_lock:
             self._refresh_members()
+            if timeout == 0:
+                self._send_queued(data)
+                if self._receive_own:
+                    self._echo(msg)
+                return
             deadline = None if timeout is None else time.monotonic() + timeout
+            partial, self._partial = self._partial, None
+            done = partial[1] if partial is not None and partial[0] == data else set()
             for name, peer in list(self._peers.items()):
+                if name in done:
+                    continue
                 try:
                     peer.send(data, _MSG_DONTWAIT)
                 except BlockingIOError:
-                    self._send_blocking(name, peer, data, deadline)
+                    try:
+                        self._send_blocking(name, peer, data, deadline)
+                    except can.CanOperationError:
+                        self._partial = (data, done)
+                        raise
                 except OSError:  # ECONNREFUSED: member died or left
                     self._drop_member(name)
+                done.add(name)
             if self._receive_own:  # under the tx lock: echoes keep send order across threads
                 self._echo(msg)
+
+    # --------------------------------------------------------- non-blocking sends (queued)
+    def _send_queued(self, data: bytes) -> None:
+        """``send(msg, timeout=0)``: hand the frame to every member that has room now; queue it
+        for the others (behind what already waits for them), never wait. A realtime sender
+        then never waits for a slow member, and a slow member loses only its own frames."""
+        for name, peer in list(self._peers.items()):
+            q = self._pending.get(name)
+            if q is None:
+                try:
+                    peer.send(data, _MSG_DONTWAIT)
+                    continue
+                except BlockingIOError:
+                    q = self._pending[name] = collections.deque()
+                    self._pending_since[name] = time.monotonic()
+                except OSError:
+                    self._forget(name)
+                    continue
+            if len(q) >= MEMBER_QUEUE_FRAMES:
+                q.popleft()
+                self.overruns[name] += 1
+            q.append(data)
+            self.pending_max = max(self.pending_max, len(q))
+            self._flush_member(name, peer, q)
+
+    def _flush_member(self, name: str, peer: socket.socket, q: collections.deque[bytes]) -> None:
+        took = False
+        while q:
+            try:
+                peer.send(q[0], _MSG_DONTWAIT)
+            except BlockingIOError:
+                break
+            except OSError:
+                self._forget(name)
+                return
+            q.popleft()
+            took = True
+        if not q:
+            del self._pending[name]
+            del self._pending_since[name]
+        elif took:
+            self._pending_since[name] = time.monotonic()
+
+    def _forget(self, name: str) -> None:
+        self._pending.pop(name, None)
+        self._pending_since.pop(name, None)
+        self._drop_member(name)
+
+    def flush_tx(self) -> bool:
+        """Hand queued frames (of non-blocking sends) to the members that have room now; True
+        while some still wait. Never waits."""
+        with self._tx_lock:
+            for name in list(self._pending):
+                peer = self._peers.get(name)
+                if peer is None:
+                    self._pending.pop(name)
+                    self._pending_since.pop(name)
+                else:
+                    self._flush_member(name, peer, self._pending[name])
+            return bool(self._pending)
+
+    def stalled_member(self, older_than_s: float) -> str | None:
+        """A member with queued frames that has taken none for ``older_than_s``, if any."""
+        now = time.monotonic()
+        for name, since in self._pending_since.items():
+            if now - since > older_than_s:
+                return name
+        return None
 
     def _send_blocking(
         self, name: str, peer: socket.socket, data: bytes, deadline: float | None

@@ -75,7 +75,10 @@ def test_limp_entered_ms_is_plant_time(tmp_path: Path) -> None:
     assert m["final_state"] == "LIMP"
     ecu = json.loads((m["_out"] / "ecu_report.json").read_text())["loop"]
     lag_ms = ecu["max_miss_run"] + 1
-    assert 1000 + TIMEOUT_TICKS <= m["limp_entered_ms"] <= 1000 + TIMEOUT_TICKS + 1 + lag_ms + 10
+    # the plant's last frames are those of tick 999: received by the ECU's tick 999 when they
+    # arrive before it reads (both wake at the same deadline), else by its tick 1000
+    assert (1000 + TIMEOUT_TICKS - 1 <= m["limp_entered_ms"]
+            <= 1000 + TIMEOUT_TICKS + 1 + lag_ms + 10)
     # the plant saw it in its own timeline too: its trace has the LIMP state (from the ECU's
     # checked status frame) at or after the ECU's own entry
     tr = np.load(m["_out"] / "trace.npz")

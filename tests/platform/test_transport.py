@@ -15,6 +15,7 @@ import subprocess
 import sys
 import textwrap
 import threading
+import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -283,6 +284,37 @@ def test_send_timeout_when_member_does_not_read() -> None:
         with pytest.raises(can.CanOperationError, match="not reading"):
             for _ in range(100_000):  # the kernel queue holds only a few datagrams
                 a.send(msg, timeout=0.01)
+
+
+def test_a_retried_send_reaches_each_member_once() -> None:
+    """A send that times out part-way (one member's queue full) and is retried: the member that
+    took the frame the first time does not get it twice (it would see a repeated E2E counter)."""
+    with UnixCanBus("hil0") as a, UnixCanBus("hil0") as b, UnixCanBus("hil0") as slow:
+        a.send(can.Message(arbitration_id=0, is_extended_id=False), timeout=1.0)
+        assert b.recv(1.0) is not None and slow.recv(1.0) is not None
+        # the reading member first, so a part-way send has reached it when the slow one blocks
+        a._peers = dict(sorted(a._peers.items(), key=lambda kv: kv[0] != b._name))
+        got: list[int] = []
+
+        def take() -> None:
+            while (m := b.recv(0.0)) is not None:
+                got.append(int.from_bytes(m.data, "little"))
+
+        for i in range(1, 100_000):
+            msg = can.Message(arbitration_id=1, data=i.to_bytes(4, "little"), is_extended_id=False)
+            try:
+                a.send(msg, timeout=0.001)  # (timeout=0 would queue it for the slow member)
+            except can.CanOperationError:
+                assert slow.recv(1.0) is not None  # room for one
+                a.send(msg, timeout=1.0)  # the retry
+                break
+            finally:
+                take()
+        else:
+            pytest.fail("the slow member's queue never filled")
+        time.sleep(0.05)
+        take()
+        assert got == list(range(1, i + 1))
 
 
 def test_mutual_flood_does_not_deadlock() -> None:
