@@ -317,6 +317,38 @@ def test_a_retried_send_reaches_each_member_once() -> None:
         assert got == list(range(1, i + 1))
 
 
+def test_a_non_blocking_send_never_waits_and_a_slow_member_loses_only_its_own_frames() -> None:
+    """``send(msg, timeout=0)``: the reading member gets every frame in order; the member that
+    does not read gets what its socket took and then the newest MEMBER_QUEUE_FRAMES (the rest is
+    its overrun), and is named stalled meanwhile."""
+    from canlayer.transport.unixcan import MEMBER_QUEUE_FRAMES
+
+    n = MEMBER_QUEUE_FRAMES + 300
+    with UnixCanBus("hil0") as a, UnixCanBus("hil0") as b, UnixCanBus("hil0") as slow:
+        got: list[int] = []
+        for i in range(n):
+            a.send(can.Message(arbitration_id=1, data=i.to_bytes(4, "little"),
+                               is_extended_id=False), timeout=0.0)
+            while (m := b.recv(0.0)) is not None:
+                got.append(int.from_bytes(m.data, "little"))
+        time.sleep(0.05)
+        while (m := b.recv(0.0)) is not None:
+            got.append(int.from_bytes(m.data, "little"))
+        assert got == list(range(n))
+        assert a.overruns[slow._name] > 0 and a.pending_max == MEMBER_QUEUE_FRAMES
+        assert a.stalled_member(0.0) == slow._name and a.flush_tx()
+        late: list[int] = []
+        while a.flush_tx() or (m := slow.recv(0.05)) is not None:
+            while (m := slow.recv(0.0)) is not None:
+                late.append(int.from_bytes(m.data, "little"))
+        # what its socket took before it filled, then the newest: in order, none twice
+        head = next(i for i, x in enumerate(late) if x != i)
+        assert late[head:] == list(range(n - len(late) + head, n))
+        assert len(late) - head == MEMBER_QUEUE_FRAMES
+        assert len(late) + a.overruns[slow._name] == n
+        assert a.stalled_member(0.0) is None
+
+
 def test_mutual_flood_does_not_deadlock() -> None:
     """Both members send before reading; a blocked sender drains its own queue meanwhile."""
     count = 2000
