@@ -338,9 +338,12 @@ def test_a_non_blocking_send_never_waits_and_a_slow_member_loses_only_its_own_fr
         assert a.overruns[slow._name] > 0 and a.pending_max == MEMBER_QUEUE_FRAMES
         assert a.stalled_member(0.0) == slow._name and a.flush_tx()
         late: list[int] = []
-        while a.flush_tx() or (m := slow.recv(0.05)) is not None:
-            while (m := slow.recv(0.0)) is not None:
+        while True:
+            waiting = a.flush_tx()
+            while (m := slow.recv(0.05)) is not None:
                 late.append(int.from_bytes(m.data, "little"))
+            if not waiting:
+                break
         # what its socket took before it filled, then the newest: in order, none twice
         head = next(i for i, x in enumerate(late) if x != i)
         assert late[head:] == list(range(n - len(late) + head, n))
