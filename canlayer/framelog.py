@@ -48,6 +48,7 @@ class FrameLog:
         self.channel = channel
         self.known_ids = known_ids
         self._writer = can.CanutilsLogWriter(str(path), channel=channel) if path else None
+        self._fast = not channel.isdigit()  # the writer spells a numeric channel "canN"
         self._t_free_s = 0.0
         self.count = 0
         self.foreign = 0
@@ -71,8 +72,16 @@ class FrameLog:
             self.meter.add(t, msg.dlc, msg.is_extended_id)
         else:
             self.foreign += 1
-        if self._writer is not None:
-            self._writer.on_message_received(msg)
+        w = self._writer
+        if w is not None:
+            if (not self._fast or msg.is_extended_id or msg.is_remote_frame
+                    or msg.is_error_frame or msg.is_fd or w.last_timestamp is None
+                    or t < w.last_timestamp):
+                w.on_message_received(msg)
+            else:  # the common frame, the line CanutilsLogWriter writes, at a third of its cost
+                # (its last_timestamp is the first frame's: it clamps only stamps before that)
+                w.file.write(f"({t:f}) {self.channel} {msg.arbitration_id:03X}#"
+                             f"{msg.data.hex().upper()} {'R' if is_rx else 'T'}\n")
 
     def tx(self, msg: can.Message, k: int) -> None:
         if not self.lockstep:
