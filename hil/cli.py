@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 
@@ -80,6 +81,25 @@ def main(argv: list[str] | None = None) -> int:
     if status == 130:
         _ignore_signals()
     return status
+
+
+def entry() -> None:
+    """The ``hil`` command (and ``python -m hil.cli``): :func:`main`, then exit with its status.
+
+    Interrupted (130), it leaves with ``os._exit`` once its output is flushed (everything was
+    stopped and cleaned up by then). Why: a KeyboardInterrupt that lands while C code runs
+    Python source through ``PyRun_*`` (some imports do) sets CPython's "unhandled
+    KeyboardInterrupt" flag even when our handler catches it, and a normal exit then kills the
+    process with SIGINT (status -2 instead of 130); seen about once in 20 signals at start-up."""
+    status = main()
+    if status == 130:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(130)
+    sys.exit(status)
 
 
 def _ignore_signals() -> None:
@@ -224,4 +244,4 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
