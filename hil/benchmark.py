@@ -1,10 +1,13 @@
 """``hil bench``: how fast the lockstep bench runs and how steady the realtime one ticks.
 
-Two runs on the ``unix`` transport (ECU and plant as separate processes):
-
-* a lockstep run of the ``track`` profile: realtime factor (simulated s per wall s), the ECU's
-  1 ms task (``executive.tick()`` only) beside its full loop (receive + decode + tick + encode +
-  send);
+* a lockstep run of the ``track`` profile on the ``unix`` transport (ECU and plant as separate
+  processes): realtime factor (simulated s per wall s), the ECU's 1 ms task
+  (``executive.tick()`` only, median and p99) beside its full loop (receive + decode + tick +
+  encode + send); the same run on ``virtual`` (both nodes in one process);
+* where a lockstep tick's time goes (:mod:`hil.profile`, nodes in one thread, no bus): the
+  compute bound and its parts (firmware tick, adapters, plant, codec, ``can.Message``, frame
+  log), and what the unix run spends beyond it (the transport: system calls, wake-ups, the
+  other process);
 * a realtime run of the ``sine`` profile: deadline misses (ECU, plant), period jitter and
   wake-up latency of both, the realtime factor (should be ~1), with the real-time means
   (``--rt auto``: ``realtime``) and without them (``--rt off``: ``realtime_rt_off``); ``--rt``
@@ -20,13 +23,22 @@ from __future__ import annotations
 import os
 import platform
 import sys
+import tempfile
 import time
+from collections.abc import Callable
+from pathlib import Path
 
+from canlayer.framelog import FrameLog
 from hil.config import RunConfig
 from hil.runner import run
 
-TARGET_LOCKSTEP_RT_FACTOR = 5.0  # lockstep on the unix transport, 2 cores
-TARGET_TASK_1MS_MEDIAN_US = 100.0
+# issue 7's targets, on this 2-core host
+TARGET_LOCKSTEP_RT_FACTOR = 15.0  # lockstep, unix transport, two processes
+TARGET_LOCKSTEP_VIRTUAL_RT_FACTOR = 30.0  # lockstep, virtual, one process
+TARGET_TASK_1MS_MEDIAN_US = 50.0  # 5 % of the period
+TARGET_RT_P99_JITTER_US = 100.0
+TARGET_RT_MAX_JITTER_US = 500.0
+BREAKDOWN_S = 2.0  # simulated seconds of the in-process breakdown
 
 
 def _log(text: str) -> None:
@@ -65,11 +77,12 @@ BENCH_RT = {"both": ("auto", "off"), "auto": ("auto",), "off": ("off",)}
 
 
 def _bench_run(profile: str, mode: str, duration_s: float, channel: str, out: str,
-               keys: tuple[str, ...], rt: str = "auto") -> tuple[dict, dict]:
-    """One bench run on the unix transport; returns (all metrics, the reported subset)."""
-    _log(f"{mode}, profile {profile}, {duration_s:g} s simulated, unix transport ({channel})"
-         + ("" if mode == "lockstep" else f", --rt {rt}"))
-    cfg = RunConfig(profile=profile, duration_s=duration_s, mode=mode, transport="unix",
+               keys: tuple[str, ...], rt: str = "auto",
+               transport: str = "unix") -> tuple[dict, dict]:
+    """One bench run; returns (all metrics, the reported subset)."""
+    _log(f"{mode}, profile {profile}, {duration_s:g} s simulated, {transport} transport "
+         f"({channel})" + ("" if mode == "lockstep" else f", --rt {rt}"))
+    cfg = RunConfig(profile=profile, duration_s=duration_s, mode=mode, transport=transport,
                     channel=channel, out=out, plot=False, rt=rt)
     t0 = time.monotonic()
     metrics = run(cfg)
@@ -90,6 +103,10 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
     machine_before = _machine()
     ls, ls_report = _bench_run("track", "lockstep", duration_s, f"{channel}-ls",
                                f"{out}/lockstep", ("task_1ms_p99_us",))
+    lv, lv_report = _bench_run("track", "lockstep", duration_s, f"{channel}-lv",
+                               f"{out}/lockstep_virtual", ("task_1ms_p99_us",),
+                               transport="virtual")
+    breakdown = _breakdown(ls)
     realtime = {}
     for mode in BENCH_RT[rt]:
         name = "realtime" if mode == "auto" else f"realtime_rt_{mode}"
@@ -99,24 +116,61 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
 
     rt_factor = ls.get("realtime_factor")
     task_med = ls.get("task_1ms_median_us")
-    cores = os.cpu_count() or 0
+    targets = {
+        "lockstep_realtime_factor": _target(f">= {TARGET_LOCKSTEP_RT_FACTOR:g} (unix, two "
+                                            "processes)", rt_factor,
+                                            lambda v: v >= TARGET_LOCKSTEP_RT_FACTOR),
+        "lockstep_virtual_realtime_factor": _target(
+            f">= {TARGET_LOCKSTEP_VIRTUAL_RT_FACTOR:g} (virtual, one process)",
+            lv.get("realtime_factor"), lambda v: v >= TARGET_LOCKSTEP_VIRTUAL_RT_FACTOR),
+        "task_1ms_median_us": _target(f"<= {TARGET_TASK_1MS_MEDIAN_US:g}", task_med,
+                                      lambda v: v <= TARGET_TASK_1MS_MEDIAN_US),
+    }
+    if "realtime" in realtime:
+        r = realtime["realtime"]
+        targets["realtime_deadline_misses_ecu"] = _target("== 0", r.get("deadline_misses_ecu"),
+                                                          lambda v: v == 0)
+        targets["realtime_period_jitter_p99_us"] = _target(
+            f"<= {TARGET_RT_P99_JITTER_US:g}", r.get("period_jitter_p99_us"),
+            lambda v: v <= TARGET_RT_P99_JITTER_US)
+        targets["realtime_period_jitter_max_us"] = _target(
+            f"<= {TARGET_RT_MAX_JITTER_US:g}", r.get("period_jitter_max_us"),
+            lambda v: v <= TARGET_RT_MAX_JITTER_US)
     return {
         "lockstep": ls_report,
+        "lockstep_virtual": lv_report,
+        "breakdown": breakdown,
         **realtime,
         "machine": {**machine_before, "load_average_after": _loadavg()},
-        "targets": {
-            "lockstep_realtime_factor": {
-                "target": f">= {TARGET_LOCKSTEP_RT_FACTOR:g} (unix transport, 2 cores)",
-                "value": rt_factor,
-                "met": rt_factor is not None and rt_factor >= TARGET_LOCKSTEP_RT_FACTOR,
-                "cores": cores,
-            },
-            "task_1ms_median_us": {
-                "target": f"<= {TARGET_TASK_1MS_MEDIAN_US:g}",
-                "value": task_med,
-                "met": task_med is not None and task_med <= TARGET_TASK_1MS_MEDIAN_US,
-            },
-        },
+        "targets": targets,
+    }
+
+
+def _target(text: str, value: float | int | None, ok: Callable[[float], bool]) -> dict:
+    return {"target": text, "value": value, "met": value is not None and bool(ok(value))}
+
+
+def _breakdown(lockstep: dict) -> dict:
+    """The in-process split (:mod:`hil.profile`) and what the unix lockstep run spent beyond
+    the in-process compute bound (transport and scheduling), in us per simulated tick."""
+    from hil.profile import clean_pass, split_pass
+
+    _log(f"breakdown: {BREAKDOWN_S:g} s of track in one thread, no bus")
+    clean_us = clean_pass("track", BREAKDOWN_S, 3, framelog=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        log = FrameLog(Path(tmp) / "frames.log", "bench", True)
+        split = split_pass("track", BREAKDOWN_S, log)
+        log.close()
+    parts = {k: round(v["us_per_tick"], 2) for k, v in split.items()}
+    factor = lockstep.get("realtime_factor")
+    unix_us = 1000.0 / factor if factor else None
+    return {
+        "in_process_us_per_tick": round(clean_us, 2),
+        "in_process_realtime_factor": round(1000.0 / clean_us, 2),
+        "parts_us_per_tick": parts,
+        "unix_us_per_tick": round(unix_us, 2) if unix_us else None,
+        "transport_and_scheduling_us_per_tick": (round(unix_us - clean_us, 2) if unix_us
+                                                 else None),
     }
 
 

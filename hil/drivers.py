@@ -254,13 +254,22 @@ def _collect_young(st: LoopStats) -> None:
         st.gc_collections += 1
 
 
-def _send(bus: can.BusABC, msg: can.Message) -> None:
+def _send_all(bus: can.BusABC, msgs: list[can.Message]) -> None:
+    """Lockstep: a node's frames of one tick, in order, each within ``SEND_TIMEOUT_S``. On
+    unixcan as one burst (one datagram per member: the receiver wakes once per tick, not once
+    per frame); elsewhere frame by frame."""
+    if not msgs:
+        return
     try:
-        bus.send(msg, timeout=SEND_TIMEOUT_S)
+        if isinstance(bus, UnixCanBus):
+            bus.send_burst(msgs, timeout=SEND_TIMEOUT_S)
+        else:
+            for msg in msgs:
+                bus.send(msg, timeout=SEND_TIMEOUT_S)
     except can.CanError as exc:
         text = " ".join(str(exc).split()) or type(exc).__name__
-        raise NodeFailure(f"cannot send 0x{msg.arbitration_id:X} within {SEND_TIMEOUT_S:g} s: "
-                          f"{text}") from None
+        ids = " ".join(f"0x{m.arbitration_id:X}" for m in msgs)
+        raise NodeFailure(f"cannot send {ids} within {SEND_TIMEOUT_S:g} s: {text}") from None
 
 
 class TxBacklog:
@@ -431,8 +440,7 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
                 prev_start = now
             tx = node.tx_frames(k)
             if lockstep:
-                for msg in tx:
-                    _send(bus, msg)
+                _send_all(bus, tx)
                 if sent is not None:
                     sent(tx, k)
             for msg, k_rx, own in rx_pending:
@@ -513,11 +521,11 @@ def _ecu_tick(node: EcuNode, bus: can.BusABC, st: LoopStats, rx_ns: int,
     if wdg is not None:
         wdg.leave()
     t1 = time.perf_counter_ns()
-    for msg in out:
-        if backlog is not None:
+    if backlog is not None:
+        for msg in out:
             backlog.send(msg)
-        else:
-            _send(bus, msg)
+    else:
+        _send_all(bus, out)
     st.task.add(t1 - t0)
     st.loop.add(rx_ns + time.perf_counter_ns() - t0)
     st.ticks += 1

@@ -35,145 +35,18 @@ import os
 import pstats
 import sys
 import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
-
-import can
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from canlayer.codec import FrameLayout  # noqa: E402
-from canlayer.dbc import BusSpec  # noqa: E402
 from canlayer.framelog import FrameLog  # noqa: E402
-from firmware.node import EcuNode  # noqa: E402
-from hil.inprocess import build, run_loop  # noqa: E402
-from hil.targets import get_target  # noqa: E402
-from plant_emulator.node import PlantNode  # noqa: E402
-
-TARGET = get_target("etb")
+from hil.inprocess import run_loop  # noqa: E402
+from hil.profile import build_etb, clean_pass, split_pass  # noqa: E402
 
 
-def build_etb(spec: BusSpec, profile: str, duration_s: float,
-              seed: int = 0) -> tuple[EcuNode, PlantNode]:
-    return build(TARGET, profile, duration_s, seed)
-
-
-# ---------------------------------------------------------------------------- timing split
-class Acc:
-    """Nanosecond accumulator for one category."""
-
-    __slots__ = ("ns", "calls")
-
-    def __init__(self) -> None:
-        self.ns = 0
-        self.calls = 0
-
-
-def _timed(fn: Callable[..., Any], acc: Acc, leaves: Acc) -> Callable[..., Any]:
-    """Wrap a leaf: its time goes to ``acc`` and to the shared ``leaves`` total (which the
-    enclosing phase subtracts, so that categories are exclusive)."""
-    clock = time.perf_counter_ns
-
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        t0 = clock()
-        r = fn(*args, **kwargs)
-        dt = clock() - t0
-        acc.ns += dt
-        acc.calls += 1
-        leaves.ns += dt
-        return r
-
-    return wrapper
-
-
-def split_pass(frames: BusSpec, profile: str, duration_s: float,
-               log: FrameLog | None) -> dict[str, dict[str, float]]:
-    """Per-phase µs per tick. Codec and ``can.Message`` time is taken out of the phase it
-    occurs in, so every category is exclusive; the ECU firmware tick is ``executive.tick()``."""
-    ecu, plant = build_etb(frames, profile, duration_s)
-    names = ("ecu_firmware_tick", "ecu_adapter", "plant_physics", "plant_trace",
-             "plant_adapter", "codec_encode", "codec_decode", "can_message", "frame_log")
-    acc = {n: Acc() for n in names}
-    leaves = Acc()
-    clock = time.perf_counter_ns
-
-    # exclusive leaves: codec, Message construction, firmware tick, physics, frame log
-    orig_enc, orig_dec = FrameLayout.pack, FrameLayout.unpack
-    setattr(FrameLayout, "pack", _timed(orig_enc, acc["codec_encode"], leaves))  # noqa: B010
-    setattr(FrameLayout, "unpack", _timed(orig_dec, acc["codec_decode"], leaves))  # noqa: B010
-    orig_msg = can.Message
-    msg_acc = acc["can_message"]
-
-    def make_message(*args: Any, **kwargs: Any) -> can.Message:
-        t0 = clock()
-        m = orig_msg(*args, **kwargs)
-        dt = clock() - t0
-        msg_acc.ns += dt
-        msg_acc.calls += 1
-        leaves.ns += dt
-        return m
-
-    can.Message = make_message  # type: ignore[misc,assignment]  # the nodes use can.Message
-    ex, phys = ecu.executive, plant.bench.plant
-    ex.tick = _timed(ex.tick, acc["ecu_firmware_tick"], leaves)  # type: ignore[method-assign]
-    phys.step_tick = _timed(phys.step_tick, acc["plant_physics"], leaves)  # type: ignore[method-assign]
-    if log is not None:
-        log.tx = _timed(log.tx, acc["frame_log"], leaves)  # type: ignore[method-assign]
-        log.rx = _timed(log.rx, acc["frame_log"], leaves)  # type: ignore[method-assign]
-    def phase(fn: Callable[..., Any], into: str) -> Callable[..., Any]:
-        a = acc[into]
-
-        def wrapper(*args: Any) -> Any:
-            l0 = leaves.ns
-            t0 = clock()
-            r = fn(*args)
-            a.ns += (clock() - t0) - (leaves.ns - l0)
-            a.calls += 1
-            return r
-
-        return wrapper
-
-    ecu.on_frame = phase(ecu.on_frame, "ecu_adapter")  # type: ignore[method-assign]
-    ecu.tick = phase(ecu.tick, "ecu_adapter")  # type: ignore[method-assign]
-    plant.tx_frames = phase(plant.tx_frames, "plant_adapter")  # type: ignore[method-assign]
-    plant.on_frame = phase(plant.on_frame, "plant_adapter")  # type: ignore[method-assign]
-    plant.integrate = phase(plant.integrate, "plant_trace")  # type: ignore[method-assign]
-    try:
-        t0 = clock()
-        n = run_loop(ecu, plant, log)
-        wall = clock() - t0
-    finally:
-        FrameLayout.pack = orig_enc  # type: ignore[method-assign]
-        FrameLayout.unpack = orig_dec  # type: ignore[method-assign]
-        can.Message = orig_msg  # type: ignore[misc]
-    out = {k: {"us_per_tick": a.ns / n / 1e3, "calls_per_tick": a.calls / n}
-           for k, a in acc.items()}
-    out["instrumented_total"] = {"us_per_tick": wall / n / 1e3, "calls_per_tick": 1.0}
-    return out
-
-
-def clean_pass(frames: BusSpec, profile: str, duration_s: float, repeat: int,
-               framelog: bool) -> float:
-    """Best-of-``repeat`` µs per tick of the uninstrumented loop."""
-    best = float("inf")
-    for _ in range(repeat):
-        ecu, plant = build_etb(frames, profile, duration_s)
-        with tempfile.TemporaryDirectory() as tmp:
-            log = FrameLog(Path(tmp) / "frames.log", "prof", True) if framelog else None
-            t0 = time.perf_counter_ns()
-            n = run_loop(ecu, plant, log)
-            dt = time.perf_counter_ns() - t0
-            if log is not None:
-                log.close()
-        best = min(best, dt / n / 1e3)
-    return best
-
-
-def profile_pass(frames: BusSpec, profile: str, duration_s: float, top: int,
+def profile_pass(profile: str, duration_s: float, top: int,
                  framelog: bool) -> tuple[str, str]:
-    ecu, plant = build_etb(frames, profile, duration_s)
+    ecu, plant = build_etb(profile, duration_s)
     with tempfile.TemporaryDirectory() as tmp:
         log = FrameLog(Path(tmp) / "frames.log", "prof", True) if framelog else None
         pr = cProfile.Profile()
@@ -200,14 +73,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--framelog", action="store_true", help="also write the candump log")
     args = ap.parse_args(argv)
 
-    frames = TARGET.bus_spec()
-    clean_us = clean_pass(frames, args.profile, args.duration, args.repeat, args.framelog)
+    clean_us = clean_pass(args.profile, args.duration, args.repeat, args.framelog)
     with tempfile.TemporaryDirectory() as tmp:
         log = FrameLog(Path(tmp) / "frames.log", "prof", True) if args.framelog else None
-        split = split_pass(frames, args.profile, args.duration, log)
+        split = split_pass(args.profile, args.duration, log)
         if log is not None:
             log.close()
-    by_cum, by_tot = profile_pass(frames, args.profile, args.duration, args.top, args.framelog)
+    by_cum, by_tot = profile_pass(args.profile, args.duration, args.top, args.framelog)
 
     print(f"== cProfile, {args.profile} {args.duration:g} s, top {args.top} by cumulative time")
     print(by_cum)

@@ -55,6 +55,9 @@ _pack = _WIRE.pack
 _unpack_from = _WIRE.unpack_from
 
 _F_EXT, _F_RTR, _F_ERR, _F_FD, _F_BRS, _F_ESI = 1, 2, 4, 8, 16, 32
+#: :meth:`UnixCanBus.send_burst` puts up to this many frames in one datagram (records back to
+#: back, in order): one system call and one wake-up of each member instead of one per frame.
+MAX_BURST_FRAMES = 16
 
 #: Moderate buffers: enough for bursts towards many members, far below the 4 MiB default maximum.
 _BUF_BYTES = 1 << 20
@@ -240,7 +243,8 @@ class UnixCanBus(can.BusABC):
         self.overruns: collections.Counter[str] = collections.Counter()
         self.pending_max = 0
         self._wake_pending = False
-        self._rxbuf = bytearray(_WIRE_SIZE + 1)
+        self._rxbuf = bytearray(_WIRE_SIZE * MAX_BURST_FRAMES + 1)
+        self._fileno_used = False  # someone waits on fileno() (asyncio): keep it readable
         self._poller = select.poll()
         self._poller.register(self._fd, _POLLIN)
         self._finalizer = weakref.finalize(
@@ -356,13 +360,28 @@ class UnixCanBus(can.BusABC):
         """
         if self._is_shutdown:
             raise can.CanOperationError("unixcan: bus is shut down")
-        data = _encode(msg)
+        self._send_datagram(_encode(msg), (msg,), timeout)
+
+    def send_burst(self, msgs: list[can.Message], timeout: float | None = None) -> None:
+        """Send ``msgs`` in order, as :meth:`send` would one by one, in as few datagrams as
+        ``MAX_BURST_FRAMES`` allows: every member receives them together and in order (a
+        sender's frames of one tick), with one system call per member instead of one per frame.
+        Readers see single frames (``recv`` splits a burst)."""
+        if self._is_shutdown:
+            raise can.CanOperationError("unixcan: bus is shut down")
+        for i in range(0, len(msgs), MAX_BURST_FRAMES):
+            part = msgs[i:i + MAX_BURST_FRAMES]
+            self._send_datagram(b"".join(_encode(m) for m in part), part, timeout)
+
+    def _send_datagram(self, data: bytes, msgs: tuple[can.Message, ...] | list[can.Message],
+                       timeout: float | None) -> None:
         with self._tx_lock:
             self._refresh_members()
             if timeout == 0:
                 self._send_queued(data)
                 if self._receive_own:
-                    self._echo(msg)
+                    for msg in msgs:
+                        self._echo(msg)
                 return
             deadline = None if timeout is None else time.monotonic() + timeout
             partial, self._partial = self._partial, None
@@ -382,7 +401,8 @@ class UnixCanBus(can.BusABC):
                     self._drop_member(name)
                 done.add(name)
             if self._receive_own:  # under the tx lock: echoes keep send order across threads
-                self._echo(msg)
+                for msg in msgs:
+                    self._echo(msg)
 
     # --------------------------------------------------------- non-blocking sends (queued)
     def _send_queued(self, data: bytes) -> None:
@@ -523,9 +543,7 @@ class UnixCanBus(can.BusABC):
             if n == 0:
                 self._wake_pending = False
                 continue
-            msg = self._decode(n)
-            if msg is not None:
-                self._rxq.append(msg)
+            self._decode_into(n, self._rxq)
 
     def _wake_locked(self) -> None:
         """Keep fileno() readable while the deque holds frames (asyncio Notifier relies on it):
@@ -536,15 +554,22 @@ class UnixCanBus(can.BusABC):
             self._sock.sendto(b"", _MSG_DONTWAIT, self._path)
             self._wake_pending = True
 
-    def _decode(self, n: int) -> can.Message | None:
-        """Turn the datagram in the receive buffer into a Message; foreign datagrams are ignored."""
-        if n != _WIRE_SIZE:
-            return None
-        magic, flags, dlc, length, arb_id, data = _unpack_from(self._rxbuf)
-        if magic != _MAGIC:
-            return None
+    def _decode_into(self, n: int, out: collections.deque[can.Message]) -> None:
+        """Append the frames of the datagram in the receive buffer (one, or a burst) to ``out``;
+        a foreign datagram (not whole records, a wrong magic) is ignored whole."""
+        if n == 0 or n % _WIRE_SIZE or n > _WIRE_SIZE * MAX_BURST_FRAMES:
+            return
+        buf = self._rxbuf
+        if any(buf[i] != _MAGIC for i in range(0, n, _WIRE_SIZE)):
+            return
+        t = time.time()
+        for i in range(0, n, _WIRE_SIZE):
+            out.append(self._message(t, *_unpack_from(buf, i)))
+
+    def _message(self, t: float, magic: int, flags: int, dlc: int, length: int, arb_id: int,
+                 data: bytes) -> can.Message:
         return can.Message(
-            timestamp=time.time(),
+            timestamp=t,
             arbitration_id=arb_id,
             is_extended_id=bool(flags & _F_EXT),
             is_remote_frame=bool(flags & _F_RTR),
@@ -581,12 +606,19 @@ class UnixCanBus(can.BusABC):
             if n == 0:
                 self._wake_pending = False
                 return None, False
-            return self._decode(n), False
+            self._decode_into(n, rxq)
+            if not rxq:
+                return None, False
+            msg = rxq.popleft()
+            if rxq and self._fileno_used:
+                self._wake_locked()  # the rest of a burst waits here: fileno() stays readable
+            return msg, False
 
     # ----------------------------------------------------------------------------- misc
 
     def fileno(self) -> int:
         """The own socket: readable whenever recv(0) would return a frame."""
+        self._fileno_used = True
         return self._fd
 
     def flush_tx_buffer(self) -> None:

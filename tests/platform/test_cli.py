@@ -117,3 +117,27 @@ def test_ctrl_c_stops_everything_and_flushes_the_log(tmp_path):
     assert all(ln.startswith("(") and "#" in ln for ln in lines)  # no torn last line
     assert (out / "metrics.json").exists()
     assert not list((tmp_path / "can").glob("**/*.sock"))  # no stale sockets
+
+
+def test_bench_prints_one_json_with_every_part_and_its_targets(tmp_path: Path) -> None:
+    """``hil bench``: lockstep on unix and on virtual, the in-process breakdown, a realtime run,
+    the load before and after, and each target with its value and a ``met`` flag (never
+    asserted: a loaded host is a fact to record). Short runs: this checks the shape, not speed."""
+    r = hil("bench", "--duration", "0.5", "--realtime-duration", "0.5", "--rt", "off", "--out",
+            str(tmp_path / "b"), env=_env(tmp_path), timeout=600)
+    assert r.returncode == 0, r.stderr
+    b = json.loads(r.stdout)
+    assert b["lockstep"]["transport"] == "unixcan"
+    assert b["lockstep_virtual"]["transport"] == "virtual"
+    for run in (b["lockstep"], b["lockstep_virtual"]):
+        assert run["realtime_factor"] > 0 and run["task_1ms_median_us"] > 0
+    parts = b["breakdown"]["parts_us_per_tick"]
+    assert {"ecu_firmware_tick", "plant_physics", "codec_encode", "frame_log"} <= set(parts)
+    assert all(v >= 0 for v in parts.values())
+    assert b["breakdown"]["unix_us_per_tick"] == pytest.approx(
+        1000 / b["lockstep"]["realtime_factor"], rel=0.01)
+    assert "realtime_rt_off" in b and "realtime" not in b
+    assert b["realtime_rt_off"]["rt_means"] is not None
+    assert len(b["machine"]["load_average"]) == 3 and len(b["machine"]["load_average_after"]) == 3
+    for t in b["targets"].values():
+        assert isinstance(t["met"], bool) and "target" in t

@@ -11,6 +11,7 @@ import asyncio
 import gc
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -402,6 +403,64 @@ def test_asyncio_notifier_uses_fileno() -> None:
     got = asyncio.run(main())
     assert [m.arbitration_id for m in got] == [0x40, 0x41, 0x42]
     assert not any(m.is_rx for m in got)
+
+
+def _burst(n: int, base: int = 0) -> list[can.Message]:
+    return [can.Message(arbitration_id=0x100 + i % 7, data=(base + i).to_bytes(4, "little"),
+                        is_extended_id=False) for i in range(n)]
+
+
+def test_a_burst_reaches_every_member_as_single_frames_in_order() -> None:
+    """send_burst: 40 frames (three datagrams of at most MAX_BURST_FRAMES), then a single frame;
+    each member's recv() gives the 41 frames one by one, in order; own echoes too."""
+    from canlayer.transport.unixcan import MAX_BURST_FRAMES
+
+    assert 40 > 2 * MAX_BURST_FRAMES
+    with (UnixCanBus("hil0", receive_own_messages=True) as a, UnixCanBus("hil0") as b,
+          UnixCanBus("hil0") as c):
+        a.send_burst(_burst(40), timeout=1.0)
+        a.send(_burst(1, 40)[0], timeout=1.0)
+        for bus in (a, b, c):
+            got = [bus.recv(TIMEOUT) for _ in range(41)]
+            assert all(m is not None for m in got)
+            assert [int.from_bytes(m.data, "little") for m in got] == list(range(41))
+            assert [m.arbitration_id for m in got] == [0x100 + i % 7 for i in range(40)] + [0x100]
+            assert bus.recv(0.05) is None
+
+
+def test_an_asyncio_notifier_gets_a_whole_burst() -> None:
+    """The rest of a burst waits in the local deque: fileno() must stay readable for it."""
+
+    async def main() -> list[can.Message]:
+        with UnixCanBus("hil0") as rx, UnixCanBus("hil0") as tx:
+            reader = can.AsyncBufferedReader()
+            notifier = can.Notifier(rx, [reader], loop=asyncio.get_running_loop())
+            try:
+                tx.send_burst(_burst(5), timeout=1.0)
+                return [await asyncio.wait_for(reader.get_message(), TIMEOUT) for _ in range(5)]
+            finally:
+                notifier.stop()
+
+    got = asyncio.run(main())
+    assert [int.from_bytes(m.data, "little") for m in got] == list(range(5))
+
+
+def test_a_datagram_that_is_not_whole_records_is_ignored_whole() -> None:
+    from canlayer.transport import unixcan
+
+    with UnixCanBus("hil0") as a, UnixCanBus("hil0") as b:
+        good = unixcan._encode(_burst(1)[0])
+        bad = bytes([0]) + good[1:]  # a wrong magic
+        raw = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        try:
+            for junk in (good + bad, good[:-1], good * 2 + b"x", b"\x00" * 7):
+                raw.sendto(junk, b.socket_path)
+        finally:
+            raw.close()
+        a.send(_burst(1, 9)[0], timeout=1.0)
+        m = b.recv(TIMEOUT)
+        assert m is not None and int.from_bytes(m.data, "little") == 9
+        assert b.recv(0.05) is None
 
 
 # ----------------------------------------------------------------------------- unixcan, processes
