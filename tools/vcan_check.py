@@ -89,6 +89,7 @@ class Frame(NamedTuple):
     remote: bool
     error: bool
     data: bytes
+    rtr_len: int = 0  # a remote frame's requested length (candump writes it: 080#R5)
 
     @property
     def token(self) -> str:
@@ -99,7 +100,9 @@ class Frame(NamedTuple):
             head = f"{self.can_id:08X}"
         else:
             head = f"{self.can_id:03X}"
-        return f"{head}#R" if self.remote else f"{head}#{self.data.hex().upper()}"
+        if self.remote:
+            return f"{head}#R{self.rtr_len:X}" if self.rtr_len else f"{head}#R"
+        return f"{head}#{self.data.hex().upper()}"
 
 
 def parse_frame(text: str) -> Frame:
@@ -112,7 +115,7 @@ def parse_frame(text: str) -> Frame:
     extended = len(head) == 8 and not error
     can_id = raw & (CAN_EFF_MASK if extended else CAN_SFF_MASK)
     if body[:1].upper() == "R":
-        return Frame(can_id, extended, True, False, b"")
+        return Frame(can_id, extended, True, False, b"", int(body[1:2] or "0", 16))
     return Frame(can_id, extended, False, error, bytes.fromhex(body.replace(".", "")))
 
 
@@ -426,7 +429,7 @@ def check_injections(work: Path, bus: Bus) -> tuple[list[str], int]:
             continue
         target = name[4:] if name.startswith("e2e-") else None
         try:
-            out = check_injected_run(d, work / "run_vcan", frames, bus, target)
+            out = check_injected_run(d, work / "inj_clean", frames, bus, target)
             dump = candump_rows(d / "candump.log")
         except (OSError, ValueError, KeyError) as exc:
             problems.append(f"{name}: {type(exc).__name__}: {exc}")

@@ -48,18 +48,34 @@ fi
 # Before the VM: the scenario on the unix transport (the reference, and the log canplayer
 # replays inside) and the injection plan.
 scenario="--profile step --duration 0.6 --seed 4"
+# the injection runs go longer: the plan's ~36 cangen/cansend starts take seconds in the VM, and
+# every injected frame must reach a run that is still ticking (checked: its last progress line)
+inj_scenario="--profile step --duration 3 --seed 4"
+inj_end="3.00 / 3.00 s simulated"
 HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb $scenario --transport unix \
   --channel vcanref --no-plot --out "$work/run_unix" >"$work/run_unix.out" 2>&1 \
   || { echo "vcan-vm: the unix run failed"; tail -5 "$work/run_unix.out"; exit 1; }
 "$py" tools/vcan_check.py plan "$work/plan.txt" || exit 1
 
-{ printf 'repo=%q work=%q py=%q scenario=%q\n' "$repo" "$work" "$py" "$scenario"
+{ printf 'repo=%q work=%q py=%q scenario=%q inj_scenario=%q inj_end=%q\n' "$repo" "$work" \
+    "$py" "$scenario" "$inj_scenario" "$inj_end"
   cat <<'INSIDE'
 set -u
 cd "$repo"
 echo booted >"$work/booted"
 t0=$(date +%s)
 stamp() { echo "$1 $(( $(date +%s) - t0 )) s" >>"$work/times.txt"; }
+# before a candump is stopped: wait until its log has not grown for 0.5 s (at most 60 s); a
+# starved VM's candump can still hold frames in its socket buffer, and SIGINT drops them
+settle() {
+  local last=-1 size
+  for _ in $(seq 120); do
+    size=$(stat -c %s "$1" 2>/dev/null || echo 0)
+    [ "$size" = "$last" ] && return 0
+    last=$size
+    sleep 0.5
+  done
+}
 modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 || exit 10
 # readers here are slow (software emulation): a 16 MiB receive buffer per socket, so that
 # candump, or a pipe into a cantools that is still starting, loses no frame
@@ -93,7 +109,8 @@ sleep 1
 "$py" -m hil.cli run etb $scenario --transport socketcan --channel vcan0 --no-plot \
   --out "$work/run_vcan" >"$work/run.out" 2>&1
 echo $? >"$work/run.rc"
-sleep 1
+settle "$work/candump.log"
+settle "$work/decoded.txt"
 kill -INT $dump "$(cat "$work/decode.pid")"; wait $dump $decode
 stamp clean-run
 
@@ -104,18 +121,22 @@ dump=$!
 sleep 0.5
 canplayer -I "$work/run_unix/frames.log" "vcan0=$ch" >"$work/canplayer.out" 2>&1
 echo $? >"$work/canplayer.rc"
-sleep 0.5
+settle "$work/replay.log"
 kill -INT $dump; wait $dump
 stamp canplayer
 
-# foreign frames: the same run once per injection run of the plan, started once the run is
-# ticking (its quiet-bus check is behind it: the plant prints its progress)
+# foreign frames: the injection scenario once clean, then once per injection run of the plan,
+# the injection started once the run is ticking (its quiet-bus check is behind it: the plant
+# prints its progress)
+"$py" -m hil.cli run etb $inj_scenario --transport socketcan --channel vcan0 --no-plot \
+  --out "$work/inj_clean" >"$work/inj_clean.out" 2>&1
+stamp inject-clean
 for r in $(cut -d' ' -f1 "$work/plan.txt" | uniq); do
   d="$work/inj/$r"
   mkdir -p "$d"
   candump -L vcan0,0:0,#FFFFFFFF >"$d/candump.log" 2>&1 &  # error frames too
   dump=$!
-  "$py" -m hil.cli run etb $scenario --transport socketcan --channel vcan0 --no-plot \
+  "$py" -m hil.cli run etb $inj_scenario --transport socketcan --channel vcan0 --no-plot \
     --out "$d" >"$d/run.out" 2>&1 &
   run=$!
   while kill -0 $run 2>/dev/null && ! grep -q "s simulated" "$d/run.out"; do sleep 0.1; done
@@ -130,11 +151,11 @@ for r in $(cut -d' ' -f1 "$work/plan.txt" | uniq); do
                fi ;;
     esac
   done
-  sleep 0.5  # the run must still be going: every injected frame has been read
-  kill -0 $run 2>/dev/null && echo yes >"$d/while_running"
+  sleep 0.5  # the plant must still be ticking: every injected frame has been read
+  grep -q "$inj_end" "$d/run.out" || echo yes >"$d/while_running"
   wait $run
   echo $? >"$d/run.rc"
-  sleep 0.5
+  settle "$d/candump.log"
   kill -INT $dump; wait $dump
   stamp "inject $r"
 done
