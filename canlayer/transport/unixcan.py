@@ -11,7 +11,12 @@ member's file: that avoids a path lookup per frame, and ``poll(POLLOUT)`` on a c
 socket tells exactly when the member's receive queue has room again, so a blocking or timed send
 waits without spinning. A full member queue blocks the sender (backpressure), which is what makes
 the bus lossless. While blocked, the sender keeps draining its own receive queue into a local
-deque, so two members that flood each other cannot deadlock.
+deque, so two members that flood each other cannot deadlock. A non-blocking send
+(``timeout=0``, a realtime sender) never waits: what a member cannot take now is queued for that
+member alone (``MEMBER_QUEUE_FRAMES`` deep; a full queue drops its oldest frame, counted in
+``overruns``), so a slow member loses only its own frames, as a reader behind an overrun CAN
+FIFO does. ``send_burst`` puts up to ``MAX_BURST_FRAMES`` frames in one datagram (one system
+call and one wake-up per member); ``recv`` hands them out one by one.
 
 Caveat: Linux limits the receive queue of a datagram socket to ``net.unix.max_dgram_qlen``
 datagrams (default 10), independent of ``SO_RCVBUF``. A member that never reads therefore stalls
