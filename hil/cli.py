@@ -11,6 +11,7 @@ import json
 import os
 import signal
 import sys
+from pathlib import Path
 
 GENERIC_KEY_METRICS = (
     "frames_rejected", "final_state", "limp_entered_ms", "deadline_misses",
@@ -238,8 +239,9 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
             print(f"{k:24s} {v:.3f}" if isinstance(v, float) else f"{k:24s} {v}")
         for d in m.get("dtcs", []):
             print(f"DTC {d['dtc']} at {d['first_ms']} ms: {d['reason']}")
-        plots = "plot.png" if cfg.lockstep else "plot.png, timing.png"
-        print(f"results in {cfg.out}/ (metrics.json, frames.log, {plots}, trace.npz, bus.dbc)")
+        files = ["metrics.json", "frames.log", "trace.npz", "bus.dbc"]
+        files += [f for f in ("plot.png", "timing.png") if (Path(cfg.out) / f).exists()]
+        print(f"results in {cfg.out}/ ({', '.join(files)})")
     return 0
 
 

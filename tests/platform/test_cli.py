@@ -141,3 +141,14 @@ def test_bench_prints_one_json_with_every_part_and_its_targets(tmp_path: Path) -
     assert len(b["machine"]["load_average"]) == 3 and len(b["machine"]["load_average_after"]) == 3
     for t in b["targets"].values():
         assert isinstance(t["met"], bool) and "target" in t
+
+
+@pytest.mark.parametrize("plot", [True, False])
+def test_the_results_line_names_the_files_written(tmp_path: Path, plot: bool) -> None:
+    out = tmp_path / "o"
+    r = hil("run", "etb", "--duration", "0.1", "--transport", "virtual", "--out", str(out),
+            *([] if plot else ["--no-plot"]), env=_env(tmp_path))
+    assert r.returncode == 0, r.stderr
+    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("results in"))
+    assert ("plot.png" in line) is plot is (out / "plot.png").exists()
+    assert "timing.png" not in line  # lockstep
