@@ -37,6 +37,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 from canlayer.framelog import FrameLog
 from canlayer.timebase import TICK_NS
@@ -50,6 +51,12 @@ SEND_TIMEOUT_S = 0.5  # a member that does not take a frame for this long stoppe
 LOCKSTEP_GUARD_S = 1.0  # no frame of the peer for this long: it is stopped, hung or gone
 POST_SILENCE_TICKS = 20  # ticks the plant runs on after a silent ECU (comm watchdog: 10)
 RECV_SLICE_S = 0.1  # waits are cut in slices so that a stop request is seen quickly
+# Lockstep across processes: a node waiting for its peer's frames polls for this long before it
+# blocks. The peer's work per tick is ~50-100 us, and waking a blocked process costs about as
+# much again on this host (measured by `hil bench`: transport and scheduling took 160 us of a
+# 240 us tick with blocking waits). Not on `virtual`: its nodes are threads of one process, and
+# a polling thread would hold the GIL the other needs.
+LOCKSTEP_POLL_NS = 300_000
 # Sleep-then-spin: sleep until SPIN_NS_* before a deadline, then spin to it. The margin should
 # cover the sleep's usual lateness, no more (a spinning core is taken from everyone else).
 # Measured here with tools/wakeup_latency.py (1 ms periodic time.sleep to absolute deadlines,
@@ -419,6 +426,7 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
     # realtime: a frame is logged when it goes on the bus, so one the backlog drops is not
     # in frames.log (FrameLog stamps a realtime frame with the wall clock: no tick needed)
     backlog = TxBacklog(bus, st, lambda m: log.tx(m, 0))
+    poll_ns = LOCKSTEP_POLL_NS if lockstep and _polls(bus) else 0
     last_progress = t_start
     prev_start = None
     silent_left: int | None = None  # ticks left after the ECU fell silent (unplanned)
@@ -462,7 +470,7 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
                         if ecu_stop_tick is None or ecu_stop_tick > k:
                             silent_left = POST_SILENCE_TICKS
                         break
-                    msg = bus.recv(timeout=min(left, RECV_SLICE_S))
+                    msg = _recv_polling(bus, min(left, RECV_SLICE_S), poll_ns)
                     if msg is None:
                         continue
                     done = node.on_frame(msg, k)
@@ -531,17 +539,36 @@ def _ecu_tick(node: EcuNode, bus: can.BusABC, st: LoopStats, rx_ns: int,
     st.ticks += 1
 
 
+def _polls(bus: can.BusABC) -> bool:
+    """Whether a lockstep wait on ``bus`` polls before it blocks (``LOCKSTEP_POLL_NS``)."""
+    return not isinstance(bus, VirtualBus)
+
+
+def _recv_polling(bus: can.BusABC, timeout_s: float, poll_ns: int) -> can.Message | None:
+    """``bus.recv(timeout_s)``, but polling (no sleep) for the first ``poll_ns``."""
+    if poll_ns:
+        end = time.perf_counter_ns() + poll_ns
+        while True:
+            msg = bus.recv(timeout=0.0)
+            if msg is not None or time.perf_counter_ns() >= end:
+                break
+        if msg is not None:
+            return msg
+    return bus.recv(timeout=timeout_s)
+
+
 def run_ecu_lockstep(node: EcuNode, bus: can.BusABC, stop: threading.Event, start: StartClock,
                      n_ticks: int, wdg: TaskWatchdog | None = None) -> LoopStats:
     """One tick per accepted BENCH_SYNC, ``n_ticks`` in all (or until an ``ecu-stop`` fault)."""
     st = LoopStats()
+    poll_ns = LOCKSTEP_POLL_NS if _polls(bus) else 0
     start()
     t_start = time.perf_counter_ns()
     rx_ns = 0
     last_sync = time.monotonic()
     try:
         while not stop.is_set() and not node.stopped and st.ticks < n_ticks:
-            msg = bus.recv(timeout=RECV_SLICE_S)
+            msg = _recv_polling(bus, RECV_SLICE_S, poll_ns)
             if msg is not None:
                 t0 = time.perf_counter_ns()
                 is_sync = node.on_frame(msg)
