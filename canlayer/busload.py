@@ -31,6 +31,7 @@ divided by the bitrate, reported per window, as mean and as max.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Sequence
 from itertools import pairwise
 from typing import TYPE_CHECKING, Any
@@ -47,6 +48,7 @@ _FIXED_TAIL = 13  # CRC delimiter, ACK slot, ACK delimiter, EOF, intermission
 _MAX_CLASSIC_DLC = 8
 
 
+@functools.cache  # pure, and called for every frame of a run's log
 def frame_bits(dlc: int, worst_case: bool, extended: bool = False) -> int:
     """Bits one classic CAN data frame of ``dlc`` bytes occupies, inter-frame space included.
 
