@@ -51,6 +51,9 @@ def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
         for opt in t.options:
             tp.add_argument(f"--{opt.name}", default=None,
                             help=f"{opt.help}: {', '.join(opt.choices)} (default {opt.default})")
+        tp.add_argument("--cal", metavar="FILE.toml",
+                        help=f"calibration file (`hil params {name} --toml` writes one); "
+                             "--set overrides its values")
         tp.add_argument("--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
                         help=f"calibration override (see `hil params {name}`)")
         kinds = ", ".join(f"{k}:{v}@T" if v else f"{k}@T" for k, v in t.fault_kinds.items())
@@ -137,6 +140,8 @@ def _main(argv: list[str] | None) -> int:
     bl.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
     pp = sub.add_parser("params", help="list a target's calibration parameters, by group")
     pp.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
+    pp.add_argument("--toml", action="store_true",
+                    help="print the full default calibration as a TOML file (for --cal)")
     pp.add_argument("--json", action="store_true",
                     help="print them as a JSON list (name, kind, default, unit, lo, hi, "
                          "choices, group, doc)")
@@ -207,7 +212,11 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         import shutil
 
         params = targets[args.target].ecu.params
-        if args.json:
+        if args.toml:
+            from hil.calfile import to_toml
+
+            sys.stdout.write(to_toml(params, args.target))
+        elif args.json:
             print(json.dumps(params.to_dict(), indent=2))
         else:
             width = max(100, shutil.get_terminal_size((120, 24)).columns)
@@ -218,15 +227,25 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
 
 
 def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
-    from hil.config import RunConfig, parse_sets
+    from hil.config import RunConfig, RunError, parse_sets
     from hil.runner import run
 
     options = {o.name: getattr(args, o.name) for o in target.options
                if getattr(args, o.name) is not None}
+    cal = {}
+    if args.cal is not None:
+        from firmware.common.params import CalibrationError
+        from hil.calfile import read_calibration
+
+        try:
+            cal = read_calibration(Path(args.cal), target.ecu.params)
+        except CalibrationError as exc:
+            raise RunError(f"--cal {exc}") from None
     cfg = RunConfig(
         target=target.name, profile=args.profile, profile_csv=args.profile_csv,
         duration_s=args.duration, mode=args.mode, transport=args.transport,
         channel=args.channel, seed=args.seed, options=options, sets=parse_sets(args.sets),
+        cal=cal, cal_file=args.cal,
         faults=args.faults, out=args.out, plot=not args.no_plot, share_bus=args.share_bus,
         rt=args.rt,
     )

@@ -43,6 +43,8 @@ class RunConfig:
     seed: int = 0
     options: dict[str, str] = field(default_factory=dict)  # target options, e.g. compensation
     sets: dict[str, Any] = field(default_factory=dict)
+    cal: dict[str, Any] = field(default_factory=dict)  # a calibration file's values (--cal)
+    cal_file: str | None = None  # where they came from
     faults: list[str] = field(default_factory=list)
     out: str = "out/run"
     interface: str = ""  # resolved python-can interface
@@ -71,12 +73,16 @@ class RunConfig:
         return get_target(self.target)
 
     def calibration_overrides(self, target: Target | None = None) -> dict[str, Any]:
-        """``--set`` values, plus each target option not overridden by a ``--set``."""
+        """The calibration file's values, the target options (one given on the command line
+        over the file; a default only where the file is silent), then the ``--set`` values."""
         t = target or self.get_target()
-        ov = dict(self.sets)
+        ov = dict(self.cal)
         for opt in t.options:
-            value = self.options.get(opt.name, opt.default)
-            ov.setdefault(opt.param, value)
+            if opt.name in self.options:
+                ov[opt.param] = self.options[opt.name]
+            else:
+                ov.setdefault(opt.param, opt.default)
+        ov.update(self.sets)
         return ov
 
     def parsed_faults(self, target: Target | None = None) -> list[Fault]:
