@@ -77,18 +77,7 @@ def split_pass(profile: str, duration_s: float,
     setattr(FrameLayout, "pack", _timed(orig_enc, acc["codec_encode"], leaves))  # noqa: B010
     setattr(FrameLayout, "unpack", _timed(orig_dec, acc["codec_decode"], leaves))  # noqa: B010
     orig_msg = can.Message
-    msg_acc = acc["can_message"]
-
-    def make_message(*args: Any, **kwargs: Any) -> can.Message:
-        t0 = clock()
-        m = orig_msg(*args, **kwargs)
-        dt = clock() - t0
-        msg_acc.ns += dt
-        msg_acc.calls += 1
-        leaves.ns += dt
-        return m
-
-    can.Message = make_message  # type: ignore[misc,assignment]  # the nodes use can.Message
+    can.Message = _timed(orig_msg, acc["can_message"], leaves)  # type: ignore[misc]  # nodes use it
     ex, phys = ecu.executive, plant.bench.plant
     ex.tick = _timed(ex.tick, acc["ecu_firmware_tick"], leaves)  # type: ignore[method-assign]
     phys.step_tick = _timed(phys.step_tick, acc["plant_physics"], leaves)  # type: ignore[method-assign]

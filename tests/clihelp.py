@@ -32,6 +32,21 @@ def start_hil(*args: str, env: dict | None = None) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def node_processes(mentioning: str) -> list[int]:
+    """Node processes (``hil.node_process``) whose command line mentions ``mentioning`` (a
+    run's folder): what a run must not leave behind."""
+    pids = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                cmd = (p / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if b"hil.node_process" in cmd and mentioning.encode() in cmd:
+                pids.append(int(p.name))
+    return pids
+
+
 def children_of(pid: int) -> list[int]:
     out = []
     for d in Path("/proc").iterdir():

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.clihelp import REPO
+from tests.clihelp import REPO, node_processes
 
 GOOD_CSV = "t_s,setpoint_pct\n0,10\n1,60\n"
 
@@ -207,19 +207,6 @@ def _prepare(case: Case, d: Path) -> tuple[list[str], dict[str, str]]:
     return args, env
 
 
-def _node_processes_mentioning(text: str) -> list[int]:
-    pids = []
-    for p in Path("/proc").iterdir():
-        if p.name.isdigit():
-            try:
-                cmd = (p / "cmdline").read_bytes()
-            except OSError:
-                continue
-            if b"hil.node_process" in cmd and text.encode() in cmd:
-                pids.append(int(p.name))
-    return pids
-
-
 @pytest.fixture(scope="module")
 def outcomes(tmp_path_factory):
     """Every case run once, four at a time (each is a fresh `hil` process)."""
@@ -250,6 +237,6 @@ def test_bad_input_is_refused_in_one_line(outcomes, case):
     assert r.returncode == case.exit_status, (r.returncode, r.stderr)
     assert not (d / "o" / "frames.log").exists(), "no run started"
     assert not list(d.glob("can/**/*.sock")), "no socket left"
-    assert _node_processes_mentioning(str(d)) == []
+    assert node_processes(str(d)) == []
     if (d / "p.csv").exists() and stat.S_ISFIFO((d / "p.csv").stat().st_mode):
         assert r.returncode == 2  # it did not block on the FIFO

@@ -22,7 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from clihelp import REPO, assert_log_parseable, env, error_lines, wait_running
+from clihelp import REPO, assert_log_parseable, env, error_lines, node_processes, wait_running
 
 N_MOMENTS = 20
 LATEST_S = 4.0
@@ -45,19 +45,6 @@ def _catches(pid: int, sig: int) -> bool:
         return False
     line = next(ln for ln in status.splitlines() if ln.startswith("SigCgt:"))
     return bool(int(line.split()[1], 16) >> (sig - 1) & 1)
-
-
-def _node_processes(mentioning: str) -> list[int]:
-    pids = []
-    for p in Path("/proc").iterdir():
-        if p.name.isdigit():
-            try:
-                cmd = (p / "cmdline").read_bytes()
-            except OSError:
-                continue
-            if b"hil.node_process" in cmd and mentioning.encode() in cmd:
-                pids.append(int(p.name))
-    return pids
 
 
 def _start(tmp: Path) -> subprocess.Popen[str]:
@@ -105,7 +92,7 @@ def test_a_signal_at_any_moment_is_an_interrupted_run(outcomes, i: int) -> None:
     assert rc == 130, (what, rc, err)
     errors = error_lines(err)
     assert len(errors) == 1 and errors[0].startswith("error: interrupted"), (what, err)
-    assert _node_processes(str(tmp)) == [], what
+    assert node_processes(str(tmp)) == [], what
     assert not list((tmp / "can").glob("**/*.sock")), what
     log = tmp / "o" / "frames.log"
     if log.exists() and log.stat().st_size:
@@ -121,5 +108,5 @@ def test_a_signal_to_one_child_fails_the_run(tmp_path: Path, role: str, sig: int
     _, err = p.communicate(timeout=60)
     assert p.returncode == 1, err
     assert "Traceback" not in err
-    assert len(error_lines(err)) >= 1 and _node_processes(str(tmp_path)) == []
+    assert len(error_lines(err)) >= 1 and node_processes(str(tmp_path)) == []
     assert_log_parseable(tmp_path / "o" / "frames.log")
