@@ -205,10 +205,8 @@ def _sleep_until(deadline_ns: int, spin_ns: int = SPIN_NS,
             return slept
         if left > spin_ns:
             sleep_ns = left - spin_ns
-            if backlog is not None and backlog.waiting:
-                backlog.flush()
-                if backlog.waiting:
-                    sleep_ns = min(sleep_ns, FLUSH_SLICE_NS)
+            if backlog is not None and backlog.flush():
+                sleep_ns = min(sleep_ns, FLUSH_SLICE_NS)
             time.sleep(sleep_ns / 1e9)
             slept = True
 
@@ -312,11 +310,6 @@ class TxBacklog:
         # frames there, so this backlog (which holds a frame back from every member) is unused
         self.queued = isinstance(bus, UnixCanBus)
 
-    @property
-    def waiting(self) -> bool:
-        """Frames wait for a peer (the loop's sleep hands them over in slices)."""
-        return self.bus.flush_tx() if self.queued else bool(self.frames)  # type: ignore[attr-defined]
-
     def send(self, msg: can.Message) -> None:
         if self.queued:
             self._send_queued(msg)
@@ -340,22 +333,23 @@ class TxBacklog:
             raise NodeFailure(f"cannot send 0x{msg.arbitration_id:X}: member {name} on "
                               f"{bus.channel!r} has taken no frame for {SEND_TIMEOUT_S:g} s")
 
-    def flush(self) -> None:
-        """Hand over what the peers take now, oldest first; never waits."""
+    def flush(self) -> bool:
+        """Hand over what the peers take now, oldest first; never waits. True while frames
+        still wait (the loop's sleep then hands them over in slices)."""
         if self.queued:
-            self.bus.flush_tx()  # type: ignore[attr-defined]
-            return
+            return self.bus.flush_tx()  # type: ignore[attr-defined]
         frames = self.frames
         while frames:
             try:
                 self.bus.send(frames[0], timeout=0.0)
             except can.CanError as exc:
                 self._blocked(exc, frames[0])
-                return
+                return True
             sent = frames.popleft()
             self.blocked_since_ns = None
             if self.on_sent is not None:
                 self.on_sent(sent)
+        return False
 
     def _blocked(self, exc: can.CanError, msg: can.Message) -> None:
         now = time.monotonic_ns()

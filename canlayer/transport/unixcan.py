@@ -565,7 +565,8 @@ class UnixCanBus(can.BusABC):
         if n == 0 or n % _WIRE_SIZE or n > _WIRE_SIZE * MAX_BURST_FRAMES:
             return
         buf = self._rxbuf
-        if any(buf[i] != _MAGIC for i in range(0, n, _WIRE_SIZE)):
+        if buf[0] != _MAGIC or (n > _WIRE_SIZE
+                                and any(buf[i] != _MAGIC for i in range(0, n, _WIRE_SIZE))):
             return
         t = time.time()
         for i in range(0, n, _WIRE_SIZE):
