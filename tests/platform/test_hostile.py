@@ -401,7 +401,11 @@ def test_a_one_second_flood_gives_limp_with_an_input_dtc_and_is_counted(
           f"{m['tick_end_rejected']}); {m['dtcs'][0]['dtc']} and LIMP at "
           f"{m['limp_entered_ms']} ms; second sender {m['second_sender_frames']}")
     assert m["final_state"] == "LIMP"
-    assert m["dtcs"][0]["dtc"] in ("SENSOR_E2E", "DEMAND_E2E"), m["dtcs"]
+    # the flood hits PLANT_AUX too: its AUX_E2E (a DTC without LIMP) may come first, at the
+    # host's pace; the LIMP is an input's E2E DTC, set at or before it
+    assert {d["dtc"] for d in m["dtcs"]} <= {"SENSOR_E2E", "DEMAND_E2E", "AUX_E2E"}, m["dtcs"]
+    inputs = [d["first_ms"] for d in m["dtcs"] if d["dtc"] in ("SENSOR_E2E", "DEMAND_E2E")]
+    assert inputs and min(inputs) <= m["limp_entered_ms"], m["dtcs"]
     assert trace_equal(r, clean, upto=k0), first_difference(r, clean)
     assert m["limp_entered_ms"] >= k0
     assert_every_foreign_frame_counted(r, len(intr.sent))
