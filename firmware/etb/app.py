@@ -25,7 +25,11 @@ from canlayer.com import ComRx
 from canlayer.intwidth import I16, I32, I64, U8, U16
 from firmware.common.blocks.feedforward import inertia_ff
 from firmware.common.blocks.filters import lowpass_init, lowpass_out
-from firmware.common.blocks.friction import friction_comp, plate_velocity_step
+from firmware.common.blocks.friction import (
+    FRICTION_ADAPTIVE,
+    friction_comp,
+    plate_velocity_step,
+)
 from firmware.common.blocks.pid import PidState, pid_step
 from firmware.common.blocks.shaper import ShaperState, shaper_reset, shaper_step
 from firmware.common.blocks.velocity import VelocityState, velocity_step
@@ -33,6 +37,7 @@ from firmware.common.dtc import DtcMemory
 from firmware.common.executive import FAIL_WATCHDOG
 from firmware.common.fixedpoint import add_sat, sat
 from firmware.common.states import STATE_INIT, STATE_LIMP, STATE_RUN
+from firmware.etb.adapt import adapt_init, adapt_step, estimates_q10, trace_p_q14
 from firmware.etb.blocks import (
     DS_IMPLAUSIBLE,
     DS_RANGE1,
@@ -119,6 +124,9 @@ class EtbApp:
     valid_ticks: I32
     sat_dir: I32
     s_v_plan: I64
+    fc_est_a_q10: I32
+    ic_est_a_q10: I32
+    fs_est_a_q10: I32
 
     def __init__(self, cal: EtbCal, com_rx: ComRx) -> None:
         self.cal = cal
@@ -141,6 +149,8 @@ class EtbApp:
         self.s_shaper = ShaperState()
         self.s_pid = PidState()
         self.s_cur = CurrentPiState()
+        self.s_adapt = adapt_init(cal.adapt)
+        self.fc_est_a_q10, self.ic_est_a_q10, self.fs_est_a_q10 = estimates_q10(self.s_adapt)
         self.sat_dir = 0
         self.valid_ticks = 0
         # RAM outputs / measurements (transmitted through the signal map, and reported)
@@ -178,6 +188,8 @@ class EtbApp:
                     self.ecu_state = STATE_RUN
         elif self.ecu_state == STATE_RUN and not sensors_ok:
             self._enter_limp(tick)
+        if sensors_ok:
+            self._adapt()
         if self.ecu_state == STATE_RUN:
             self._control()
         else:
@@ -217,7 +229,19 @@ class EtbApp:
         n: I64 = self.com.timeouts()
         return n if n < RX_TIMEOUTS_MAX else RX_TIMEOUTS_MAX
 
+    @property
+    def trace_p_q14(self) -> I32:
+        """trace(P) of the friction estimator, Q14 (ETB_ADAPT.AdaptTraceP)."""
+        return trace_p_q14(self.cal.adapt, self.s_adapt)
+
     # ------------------------------------------------------------------ pieces
+    def _adapt(self) -> None:
+        """Friction observer and RLS on this tick's sample (``firmware.etb.adapt``); updates
+        only in RUN. The estimates feed the compensator from the next line on."""
+        adapt_step(self.cal.adapt, self.s_adapt, self.pos_pct_q8, self.i_meas_a_q10,
+                   self._sensors.fresh, self.ecu_state == STATE_RUN, self.sat_dir != 0)
+        self.fc_est_a_q10, self.ic_est_a_q10, self.fs_est_a_q10 = estimates_q10(self.s_adapt)
+
     def _supervise_rx(self, tick: int) -> bool:
         """Timeouts and E2E validity (COM's error bucket) of the received messages; False when
         the sensors or the demand cannot be used."""
@@ -289,11 +313,13 @@ class EtbApp:
         v_d = velocity_step(cal.vel_d, self.s_vel_d, pos, fresh)
         v_f = velocity_step(cal.vel_fric, self.s_vel_f, pos, fresh)
         e = r - pos
-        i_ff = spring_ff(cal.spring, r)
+        adaptive = cal.friction.mode == FRICTION_ADAPTIVE
+        i_ff = spring_ff(cal.spring, r, self.ic_est_a_q10 if adaptive else None)
         if cal.ff_dynamic_enable:
             i_ff = add_sat(i_ff, inertia_ff(cal.inertia, v_ref, a_ref))
         self.s_v_plan = plate_velocity_step(cal.friction, self.s_v_plan, v_ref)
-        i_fric = friction_comp(cal.friction, v_f, v_ref, e, lowpass_out(self.s_v_plan))
+        i_fric = friction_comp(cal.friction, v_f, v_ref, e, lowpass_out(self.s_v_plan),
+                               self.fc_est_a_q10, self.fs_est_a_q10)
         i_pid = pid_step(cal.pid, self.s_pid, e, v_ref, v_d, self.sat_dir)
         lim = cal.i_limit_q10
         i_raw: I64 = i_pid + i_ff + i_fric

@@ -100,10 +100,13 @@ class SpringFfParams:
     band_log2: int
 
 
-def spring_ff(p: SpringFfParams, r_q8: I16) -> I32:
+def spring_ff(p: SpringFfParams, r_q8: I16, preload_q10: I32 | None = None) -> I32:
+    """``preload_q10``: the estimated preload (adaptive compensation); ``None``: the
+    calibration's."""
+    pre: I32 = p.preload_q10 if preload_q10 is None else preload_q10
     d = r_q8 - p.lh_q8
     lin = mul_q(p.k_q16, d, 14)
-    ramp = sat(rshift_round(p.preload_q10 * d, p.band_log2), -p.preload_q10, p.preload_q10)
+    ramp = sat(rshift_round(pre * d, p.band_log2), -pre, pre)
     return add_sat(lin, ramp)
 
 

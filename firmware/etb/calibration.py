@@ -49,6 +49,9 @@ from firmware.common.params import (
     real,
     within,
 )
+from firmware.common.blocks.rls import RlsParams
+from firmware.common.blocks.svf import SvfParams
+from firmware.etb.adapt import FrictionAdaptParams
 from firmware.etb.blocks import CurrentPiParams, DualSensorParams, SpringFfParams
 
 T_S = TICK_S
@@ -60,6 +63,7 @@ POS = "position loop"
 SHAPER = "shaper"
 FF = "feed-forward"
 FRICTION = "friction"
+ADAPT = "adaptation"
 CURRENT = "current loop"
 SENSORS = "sensors"
 SUPERVISION = "supervision"
@@ -127,8 +131,10 @@ _DECLARATIONS: tuple[Param, ...] = (
     # ---------------------------------------------------------------- friction compensator
     enum("friction_mode", FRICTION_MODES, "stribeck", FRICTION,
          "Friction compensator: off; coulomb Fc sign(v); stribeck sign(v) (Fc + (Fs - Fc) "
-         "exp(-(v/vs)^2)) from a 33-point table. `hil run --compensation` sets it too "
-         "(an explicit --set friction_mode wins)."),
+         "exp(-(v/vs)^2)) from a 33-point table; adaptive: the same curve with the online "
+         "estimates of Fc and Fs, and the estimated preload in the spring feed-forward "
+         "(needs adapt_enable). `hil run --compensation` sets it too (an explicit --set "
+         "friction_mode wins)."),
     real("friction_fc_a", "A", 0.7415, 0.0, 5.0, FRICTION,
          "Coulomb friction Fc in current units: 0.284 N m / Km (DV-E5)."),
     real("friction_fs_a", "A", 0.964, 0.0, 5.0, FRICTION,
@@ -147,6 +153,54 @@ _DECLARATIONS: tuple[Param, ...] = (
          "Time constant of the first-order filter on position differences feeding the "
          "compensator: alpha = T/(tau + T) in Q15; a filter so slow that alpha leaves the "
          "filter's exact region is refused."),
+    # ---------------------------------------------------------------- online estimation
+    flag("adapt_enable", 1, ADAPT,
+         "Online friction and preload estimation (seed section 4: observer If = Q(s)(I - "
+         "G_th^-1 theta) and RLS); its estimates are in ETB_ADAPT whatever the compensator."),
+    enum("adapt_model", ("simplified", "stribeck"), "simplified", ADAPT,
+         "Regressor: simplified [sign(v), s_lh] for [Fc, Ic] (seed eq. 10, its "
+         "recommendation), or stribeck [(1-w) sign(v), s_lh, w sign(v)] for [Fc, Ic, Fs], "
+         "w = exp(-(v/friction_vs_pct_s)^2) with the assumed vs (biased if vs is wrong, and "
+         "Fs unobservable when vs is inside adapt_v_db_pct_s)."),
+    enum("adapt_init", ("calibration", "zero"), "calibration", ADAPT,
+         "Initial estimates: the calibration's friction_fc_a, ff_preload_a, friction_fs_a, "
+         "or zero (no friction knowledge)."),
+    real("adapt_q_hz", "Hz", 20.0, 2.0, 100.0, ADAPT,
+         "Corner of the observer's low-pass Q(s) = wq^2/(s^2 + 1.4 wq s + wq^2), the same on "
+         "the current and the position path; 2x the loop bandwidth, so If follows the "
+         "friction's direction changes within adapt_hold_ms."),
+    real("adapt_hold_ms", "ms", 50.0, 1.0, 1000.0, ADAPT,
+         "Updates only after this long with the same directions (speed beyond the dead band, "
+         "side of limp-home): Q's settling time 4/(0.7 wq) = 45 ms at 20 Hz, after which Q "
+         "applied to the regressors is the regressors."),
+    real("adapt_v_db_pct_s", "%/s", 20.0, 0.0, 1000.0, ADAPT,
+         "Velocity dead band of the estimator on Q's filtered speed (seed section 4.3: noise "
+         "through sign(v) near zero biases Fc); as friction_v_db_pct_s."),
+    real("adapt_memory_s", "s", 3.0, 0.05, 600.0, ADAPT,
+         "RLS forgetting: lambda = 1 - T/memory per update; shorter re-converges faster after "
+         "a friction change, longer averages more noise."),
+    real("adapt_p0", "-", 1.0, 1e-6, 1.0, ADAPT,
+         "Initial diagonal of P (dimensionless: estimates and If share the unit A); 1 lets "
+         "the first updates move the estimates by about the prediction error."),
+    real("adapt_p_max", "-", 1.0, 1e-6, 1.0, ADAPT,
+         "Upper clamp of P's diagonal (no covariance windup on non-exciting data)."),
+    real("adapt_p_min", "-", 1e-6, 1e-9, 1e-3, ADAPT,
+         "Lower clamp of P's diagonal (the gain never collapses to zero)."),
+    real("adapt_trace_max", "-", 1.0, 1e-6, 3.0, ADAPT,
+         "Forgetting is frozen while trace(P) is above this (REFERENCE section 6)."),
+    real("adapt_bound_a", "A", 3.9, 0.1, 3.99, ADAPT,
+         "Parameter bounds: every estimate stays in [0, bound] (ETB_ADAPT carries 0..4 A)."),
+    real("adapt_out_tau_ms", "ms", 200.0, 1.0, 250.0, ADAPT,
+         "Low-pass on the estimates before the compensator and feed-forward use them (seed "
+         "section 4.4: adaptation far below the loop bandwidth, 0.8 Hz against 10 Hz)."),
+    real("adapt_fs_ratio", "-", 1.3, 1.0, 3.0, ADAPT,
+         "Simplified model: Fs = ratio x Fc for the adaptive compensator's Stribeck curve "
+         "(the seed's identified Fs/Fc = .45/.35)."),
+    real("adapt_edge_pct", "%", 2.0, 0.0, 20.0, ADAPT,
+         "No update within this distance of an end stop (the stop's force is not in the "
+         "model)."),
+    real("adapt_lh_band_pct", "%", 1.0, 0.1, 10.0, ADAPT,
+         "No update within this distance of limp-home, where the preload's sign flips."),
     # ---------------------------------------------------------------- current loop
     real("motor_r_ohm", "ohm", 1.5, 0.1, 20.0, CURRENT,
          "Armature resistance R incl. the bridge (identified; DV-E5 1.5 ohm). With L it "
@@ -207,6 +261,8 @@ PARAMS = ParamSet(
         *(within(n, "tps_range_lo", "tps_range_hi", "a calibration point must be a valid count")
           for n in ("tps1_count_0", "tps1_count_100", "tps2_count_0", "tps2_count_100")),
         at_most("friction_fc_a", "friction_fs_a", "static friction is at least Coulomb"),
+        at_most("adapt_p_min", "adapt_p0", "P starts inside its clamps"),
+        at_most("adapt_p0", "adapt_p_max", "P starts inside its clamps"),
     ),
 )
 
@@ -280,6 +336,7 @@ class EtbCal:
     inertia: InertiaFfParams
     ff_dynamic_enable: bool
     friction: FrictionParams
+    adapt: FrictionAdaptParams
     tps: DualSensorParams
     i_limit_q10: I16
     rx_timeout_periods: I32
@@ -311,6 +368,55 @@ def _stribeck_table(vs_pct_s: float) -> tuple[int, tuple[int, ...]]:
         q(math.exp(-((i * dx / 256.0) / vs_pct_s) ** 2), 15) for i in range(STRIBECK_TABLE_LEN)
     )
     return dx_log2, tab
+
+
+ADAPT_Q_ZETA = 0.7  # damping of the observer's Q(s): no overshoot to speak of (4.6 %)
+
+
+def _adapt_params(v: Mapping[str, float | int], friction: FrictionParams) -> FrictionAdaptParams:
+    """Observer gains ``g = 1/(b T^2), a1/(b T), a0/b`` from the calibration's ``G_th``, the
+    low-pass ``Q``, the gate and the RLS (``firmware.etb.adapt``)."""
+    wq_t = 2 * math.pi * v["adapt_q_hz"] * T_S
+    stribeck = v["adapt_model"] == 1
+    n = 3 if stribeck else 2
+    lam = 1.0 - T_S / v["adapt_memory_s"]
+    bound = q(v["adapt_bound_a"], 24)
+    if v["adapt_init"] == 0:  # calibration
+        init = (v["friction_fc_a"], v["ff_preload_a"], v["friction_fs_a"])
+    else:
+        init = (0.0, 0.0, 0.0)
+    fc0, ic0, fs0 = (min(q(x, 24), bound) for x in init)
+    b = v["gth_b"]
+    return FrictionAdaptParams(
+        enable=int(v["adapt_enable"]),
+        svf=SvfParams(c1_q24=q(wq_t * wq_t, 24), c2_q24=q(2 * ADAPT_Q_ZETA * wq_t, 24)),
+        g2_q16=q(1.0 / (b * T_S * T_S), 16),
+        g1_q24=q(v["gth_a1"] / (b * T_S), 24),
+        g0_q32=q(v["gth_a0"] / b, 32),
+        lh_q8=q(v["ff_limp_home_pct"], 8),
+        lh_band_q8=q(v["adapt_lh_band_pct"], 8),
+        pos_lo_q8=q(v["adapt_edge_pct"], 8),
+        pos_hi_q8=q(100.0 - v["adapt_edge_pct"], 8),
+        v_db_q24=q(v["adapt_v_db_pct_s"] * T_S, 24),
+        hold_ticks=max(1, q(v["adapt_hold_ms"], 0)),
+        stribeck=int(stribeck),
+        table_dx_log2=friction.table_dx_log2,
+        stribeck_q15=friction.stribeck_q15,
+        rls=RlsParams(
+            n=n,
+            lambda_q30=q(lam, 30),
+            inv_lambda_q30=q(1.0 / lam, 30),
+            p0_q30=q(v["adapt_p0"], 30),
+            p_min_q30=q(v["adapt_p_min"], 30),
+            p_max_q30=q(v["adapt_p_max"], 30),
+            trace_max_q30=q(v["adapt_trace_max"], 30),
+            theta_lo_q24=(0,) * n,
+            theta_hi_q24=(bound,) * n,
+        ),
+        init_q24=(fc0, ic0, fs0),
+        out_alpha_q15=alpha_q15(v["adapt_out_tau_ms"] * 1e-3, "adapt_out_tau_ms"),
+        fs_ratio_q12=q(v["adapt_fs_ratio"], 12),
+    )
 
 
 def build_calibration(overrides: Mapping[str, object] | None = None) -> EtbCal:
@@ -365,6 +471,8 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> EtbCal:
                            ALPHA_EXACT_MIN_Q15),
     )
 
+    adapt = _adapt_params(v, friction)
+
     def line(c0: float, c100: float) -> tuple[int, int]:
         return q(c0, 0), q(100.0 * 256 / (c100 - c0), 16)
 
@@ -390,6 +498,7 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> EtbCal:
         inertia=inertia,
         ff_dynamic_enable=int(v["ff_dynamic_enable"]),
         friction=friction,
+        adapt=adapt,
         tps=tps,
         i_limit_q10=i_lim,
         rx_timeout_periods=int(v["rx_timeout_periods"]),

@@ -35,4 +35,7 @@ SIGNAL_MAP: dict[tuple[str, str], FwSignal] = {
     ("ETB_DIAG", "DtcMask"): FwSignal("dtc_mask"),
     ("ETB_DIAG", "RejectedFrames"): FwSignal("n_rx_rejected"),
     ("ETB_DIAG", "RxTimeouts"): FwSignal("n_rx_timeouts"),
+    ("ETB_ADAPT", "FrictionEst"): FwSignal("fc_est_a_q10", 10),
+    ("ETB_ADAPT", "PreloadEst"): FwSignal("ic_est_a_q10", 10),
+    ("ETB_ADAPT", "AdaptTraceP"): FwSignal("trace_p_q14", 14),
 }

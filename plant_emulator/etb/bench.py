@@ -29,7 +29,9 @@ Q15 = 32768.0
 TRACE_COLUMNS = (
     "setpoint_pct", "pos_pct", "vel_pct_s", "tps1_raw", "tps2_raw", "tps1_pct", "tps2_pct",
     "i_motor_a", "i_meas_a", "duty", "hbridge", "ecu_ref_pct", "i_ff_a", "i_fric_a", "stuck",
+    "fc_est_a", "ic_est_a", "trace_p",
 )
+Q14 = 16384.0
 
 
 class EtbBench:
@@ -41,7 +43,7 @@ class EtbBench:
         self.setpoints = setpoints_pct  # per-tick, % (chunked: len() and [k])
         lay = {name: spec[name].layout for name in
                ("THROTTLE_DEMAND", "ETB_SENSORS", "PLANT_AUX", "ETB_ACTUATION", "ETB_STATUS",
-                "ETB_CONTROL")}
+                "ETB_CONTROL", "ETB_ADAPT")}
         self._n = {name: len(layout.names) for name, layout in lay.items()}
         self._i_demand = lay["THROTTLE_DEMAND"].index("DemandPct")
         s = lay["ETB_SENSORS"]
@@ -52,6 +54,9 @@ class EtbBench:
         self._i_ref = lay["ETB_STATUS"].index("SetpointPct")
         c = lay["ETB_CONTROL"]
         self._i_ff, self._i_fric = c.index("CurrentFeedFwd"), c.index("CurrentFriction")
+        ad = lay["ETB_ADAPT"]
+        self._i_adapt = (ad.index("FrictionEst"), ad.index("PreloadEst"), ad.index("AdaptTraceP"))
+        self.adapt_raw = (0, 0, 0)  # the ECU's estimates as last received (Q10, Q10, Q14)
         self._k = 0
         self._sensors = (0, 0, 0)
         self.duty_q15 = 0
@@ -90,6 +95,8 @@ class EtbBench:
             self.ecu_ref_q8 = values[self._i_ref]
         elif message == "ETB_CONTROL":
             self.i_ff_q10, self.i_fric_q10 = values[self._i_ff], values[self._i_fric]
+        elif message == "ETB_ADAPT":
+            self.adapt_raw = tuple(values[i] for i in self._i_adapt)
 
     # ------------------------------------------------------------------ physics
     def integrate(self, k: int, command_timed_out: bool, tr: dict[str, np.ndarray],
@@ -116,4 +123,8 @@ class EtbBench:
         tr["i_ff_a"][i] = self.i_ff_q10 / Q10
         tr["i_fric_a"][i] = self.i_fric_q10 / Q10
         tr["stuck"][i] = 1.0 if p.stuck else 0.0
+        fc, ic, tp = self.adapt_raw
+        tr["fc_est_a"][i] = fc / Q10
+        tr["ic_est_a"][i] = ic / Q10
+        tr["trace_p"][i] = tp / Q14
         p.step_tick(duty, en)

@@ -1,4 +1,5 @@
-"""Friction compensator: off, Coulomb ``Fc sign(v)`` or the Stribeck curve, in current units."""
+"""Friction compensator: off, Coulomb ``Fc sign(v)``, the Stribeck curve, or the Stribeck curve
+with estimated Fc and Fs (adaptive, ``firmware/etb/adapt.py``), in current units."""
 # fxp: tick
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ from firmware.common.fixedpoint import lerp_table, rshift_round
 FRICTION_OFF = 0
 FRICTION_COULOMB = 1
 FRICTION_STRIBECK = 2
-FRICTION_MODES = ("off", "coulomb", "stribeck")  # labels, by value (calibration enum, CLI)
+FRICTION_ADAPTIVE = 3
+FRICTION_MODES = ("off", "coulomb", "stribeck", "adaptive")  # labels, by value (calibration enum, CLI)
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,12 +57,14 @@ def plate_velocity_step(p: FrictionParams, state: I64, v_ref_q8: I32) -> I64:
 
 
 def friction_comp(p: FrictionParams, v_meas_q8: I32, v_ref_q8: I32, e_q8: I32,
-                  v_plan_q8: I32 | None = None) -> I32:
+                  v_plan_q8: I32 | None = None, fc_q10: I32 | None = None,
+                  fs_q10: I32 | None = None) -> I32:
     """Compensation current (A Q10).
 
     ``v_plan_q8``: the planned plate velocity (%/s Q8) at which the Stribeck curve is
     evaluated while the measured velocity is inside the dead band. ``None`` means ``v_ref_q8``,
-    a plate that follows the plan without lag.
+    a plate that follows the plan without lag. ``fc_q10``/``fs_q10``: the friction levels of
+    the adaptive mode (the estimates); ``None``, and every other mode, use the calibration's.
     """
     if p.mode == FRICTION_OFF:
         return 0
@@ -77,7 +81,11 @@ def friction_comp(p: FrictionParams, v_meas_q8: I32, v_ref_q8: I32, e_q8: I32,
             return 0
         v = v_ref_q8 if v_plan_q8 is None else v_plan_q8
         speed = v if v > 0 else -v
+    fc: I32 = p.fc_q10
+    fs: I32 = p.fs_q10
+    if p.mode == FRICTION_ADAPTIVE and fc_q10 is not None and fs_q10 is not None:
+        fc, fs = fc_q10, fs_q10
     if p.mode == FRICTION_COULOMB:
-        return direction * p.fc_q10
+        return direction * fc
     w = lerp_table(speed, 0, p.table_dx_log2, p.stribeck_q15)  # exp(-(v/vs)^2), Q15
-    return direction * (p.fc_q10 + rshift_round((p.fs_q10 - p.fc_q10) * w, 15))
+    return direction * (fc + rshift_round((fs - fc) * w, 15))

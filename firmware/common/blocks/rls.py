@@ -1,0 +1,123 @@
+"""Recursive least squares with forgetting, in fixed point, with covariance protection.
+
+Model ``y = phi' theta + e`` with ``n`` parameters (2 or 3 here). One update::
+
+    P phi, den = lambda + phi' P phi, K = P phi / den
+    theta += K (y - phi' theta)                 then clamped to [theta_lo, theta_hi]
+    P = (P - K (P phi)') / lambda               forgetting frozen while trace(P) > trace_max
+    P_ii clamped to [p_min, p_max], |P_ij| <= sqrt(P_ii P_jj)
+
+Formats: ``theta`` and ``y`` Q24 (of the estimate's unit, A for the throttle), ``phi`` Q14
+(so +-1 is exact), ``P`` Q30 (dimensionless: ``theta`` and ``y`` share a unit), ``lambda``
+and ``K`` Q30.
+
+Covariance protection, the fixed-point RLS practice (REFERENCE section 6):
+
+* **Symmetric by construction**: only the upper triangle is stored (``p_q30[idx(i, j)]``,
+  ``i <= j``), so rounding cannot make ``P`` unsymmetric.
+* **Bounded**: the diagonal stays in ``[p_min, p_max]`` and every off-diagonal element within
+  ``sqrt(P_ii P_jj)`` (a 2 x 2 positive semidefinite bound), so ``P`` neither winds up on data
+  that does not excite every direction nor collapses to a gain of zero.
+* **No windup from forgetting**: forgetting is what lets ``P`` grow on non-exciting data, so it
+  is frozen while ``trace(P) > trace_max``; and the caller's excitation gate keeps updates out
+  of stretches that carry no information (bounded ``P`` alone still lets estimates drift).
+
+Widths: ``|P_ij| <= p_max <= 2^30`` and ``|phi| <= 2^14``, so ``P phi`` (n <= 3 terms, shifted
+by 14) is under 2^32 and ``P phi << 30`` under 2^62; ``K <= 2^31`` (``|K_i| <= |P phi_i| / den``
+with ``den >= lambda``); ``e`` is clamped to ``+-E_MAX_Q24`` (16 units) so ``K e < 2^59``.
+"""
+# fxp: tick
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from canlayer.intwidth import I32, I64, U8
+from firmware.common.fixedpoint import div_round, isqrt, rshift_round, sat
+
+PHI_ONE_Q14 = 1 << 14
+P_FRAC = 30
+E_MAX_Q24 = 16 << 24  # largest prediction error used in one update (16 A for the throttle)
+
+
+@dataclass(frozen=True, slots=True)
+class RlsParams:
+    n: U8
+    lambda_q30: I32  # forgetting factor per update
+    inv_lambda_q30: I64  # 1 / lambda (just above 2^30)
+    p0_q30: I32  # initial diagonal of P
+    p_min_q30: I32
+    p_max_q30: I32
+    trace_max_q30: I64  # forgetting frozen above this
+    theta_lo_q24: tuple[I32, ...]
+    theta_hi_q24: tuple[I32, ...]
+
+
+@dataclass(slots=True)
+class RlsState:
+    theta_q24: list[I32]
+    p_q30: list[I32]  # upper triangle, row by row: P00, P01, .., P0n-1, P11, ...
+    updates: I32 = 0  # updates done (saturating)
+    frozen: bool = False  # the last update had forgetting frozen (trace above trace_max)
+
+
+def idx(n: int, i: int, j: int) -> int:
+    """Index of ``P_ij`` (``i <= j``) in the stored upper triangle."""
+    return i * n - (i * (i - 1) >> 1) + (j - i)
+
+
+def rls_init(p: RlsParams, theta0_q24: tuple[I32, ...]) -> RlsState:
+    n = p.n
+    tri = [0] * ((n * (n + 1)) >> 1)
+    for i in range(n):
+        tri[idx(n, i, i)] = p.p0_q30
+    return RlsState([sat(t, lo, hi) for t, lo, hi in
+                     zip(theta0_q24, p.theta_lo_q24, p.theta_hi_q24, strict=True)], tri)
+
+
+def rls_trace(p: RlsParams, s: RlsState) -> I64:
+    tr: I64 = 0
+    for i in range(p.n):
+        tr += s.p_q30[idx(p.n, i, i)]
+    return tr
+
+
+def rls_predict(s: RlsState, phi_q14: tuple[I32, ...]) -> I64:
+    """``phi' theta`` in Q24."""
+    acc: I64 = 0
+    for f, t in zip(phi_q14, s.theta_q24, strict=True):
+        acc += f * t
+    return rshift_round(acc, 14)
+
+
+def rls_update(p: RlsParams, s: RlsState, phi_q14: tuple[I32, ...], y_q24: I64) -> None:
+    n = p.n
+    pm = s.p_q30
+    pphi: list[I64] = [0] * n  # P phi, Q30
+    for i in range(n):
+        acc: I64 = 0
+        for j in range(n):
+            acc += pm[idx(n, i, j) if i <= j else idx(n, j, i)] * phi_q14[j]
+        pphi[i] = rshift_round(acc, 14)
+    quad: I64 = 0  # phi' P phi, Q30
+    for i in range(n):
+        quad += pphi[i] * phi_q14[i]
+    den: I64 = p.lambda_q30 + rshift_round(quad, 14)
+    k: list[I64] = [div_round(pphi[i] << P_FRAC, den) for i in range(n)]  # Q30
+    e: I64 = sat(y_q24 - rls_predict(s, phi_q14), -E_MAX_Q24, E_MAX_Q24)
+    th = s.theta_q24
+    for i in range(n):
+        th[i] = sat(th[i] + rshift_round(k[i] * e, P_FRAC), p.theta_lo_q24[i], p.theta_hi_q24[i])
+    s.frozen = rls_trace(p, s) > p.trace_max_q30
+    for i in range(n):
+        for j in range(i, n):
+            x: I64 = pm[idx(n, i, j)] - rshift_round(k[i] * pphi[j], P_FRAC)
+            if not s.frozen:
+                x = rshift_round(x * p.inv_lambda_q30, P_FRAC)
+            pm[idx(n, i, j)] = x if i != j else sat(x, p.p_min_q30, p.p_max_q30)
+    for i in range(n):  # off-diagonals within sqrt(P_ii P_jj), after the diagonal's clamp
+        for j in range(i + 1, n):
+            b: I64 = isqrt(pm[idx(n, i, i)] * pm[idx(n, j, j)])
+            pm[idx(n, i, j)] = sat(pm[idx(n, i, j)], -b, b)
+    if s.updates < 0x7FFFFFFF:
+        s.updates += 1
