@@ -30,7 +30,7 @@ from firmware.common.blocks.friction import (
     friction_comp,
     plate_velocity_step,
 )
-from firmware.common.blocks.pid import PidState, pid_step
+from firmware.common.blocks.pid import PidState, pid_hand_over, pid_step
 from firmware.common.blocks.shaper import ShaperState, shaper_reset, shaper_step
 from firmware.common.blocks.velocity import VelocityState, velocity_step
 from firmware.common.dtc import DtcMemory
@@ -127,6 +127,7 @@ class EtbApp:
     fc_est_a_q10: I32
     ic_est_a_q10: I32
     fs_est_a_q10: I32
+    preload_used_q10: I32
 
     def __init__(self, cal: EtbCal, com_rx: ComRx) -> None:
         self.cal = cal
@@ -151,6 +152,7 @@ class EtbApp:
         self.s_cur = CurrentPiState()
         self.s_adapt = adapt_init(cal.adapt)
         self.fc_est_a_q10, self.ic_est_a_q10, self.fs_est_a_q10 = estimates_q10(self.s_adapt)
+        self.preload_used_q10 = self.ic_est_a_q10
         self.sat_dir = 0
         self.valid_ticks = 0
         # RAM outputs / measurements (transmitted through the signal map, and reported)
@@ -287,6 +289,7 @@ class EtbApp:
         self.s_pid.int_q26 = 0
         self.s_v_plan = lowpass_init(0)
         current_pi_reset(self.s_cur)
+        self.preload_used_q10 = self.ic_est_a_q10
         self.sat_dir = 0
 
     def _enter_limp(self, tick: int) -> None:
@@ -313,8 +316,15 @@ class EtbApp:
         v_d = velocity_step(cal.vel_d, self.s_vel_d, pos, fresh)
         v_f = velocity_step(cal.vel_fric, self.s_vel_f, pos, fresh)
         e = r - pos
-        adaptive = cal.friction.mode == FRICTION_ADAPTIVE
-        i_ff = spring_ff(cal.spring, r, self.ic_est_a_q10 if adaptive else None)
+        if cal.friction.mode == FRICTION_ADAPTIVE:
+            pre = self.ic_est_a_q10
+            i_ff = spring_ff(cal.spring, r, pre)
+            if pre != self.preload_used_q10:
+                pid_hand_over(cal.pid, self.s_pid,
+                              i_ff - spring_ff(cal.spring, r, self.preload_used_q10))
+                self.preload_used_q10 = pre
+        else:
+            i_ff = spring_ff(cal.spring, r)
         if cal.ff_dynamic_enable:
             i_ff = add_sat(i_ff, inertia_ff(cal.inertia, v_ref, a_ref))
         self.s_v_plan = plate_velocity_step(cal.friction, self.s_v_plan, v_ref)

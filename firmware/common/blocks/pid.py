@@ -62,3 +62,22 @@ def pid_step(
     ui = rshift_round(s.int_q26, 16)
     ud = mul_q(p.kd_q20, sub_sat(v_ref_q8, v_meas_q8), 18)
     return sat(up + ui + ud, p.out_min_q10, p.out_max_q10)
+
+
+def pid_hand_over(p: PidParams, s: PidState, d_ff_q10: I32) -> None:
+    """A feed-forward term just grew by ``d_ff_q10`` (A Q10): release as much of the
+    integrator, in that direction, down to zero at most.
+
+    Bumpless hand-over of an estimated feed-forward (the adaptive preload). The integrator has
+    been carrying part of what the feed-forward lacked, and it integrates only while the
+    reference stands still, so on a moving reference that part would stay as a tracking offset
+    for as long as the reference keeps moving. It carries at most what was lacking and only in
+    that direction, so the release stops at zero: an integrator of the other sign, or one that
+    had not yet charged fully, is not pushed past it (that would leave the opposite offset).
+    """
+    d: I32 = sat(d_ff_q10, p.out_min_q10, p.out_max_q10) << 16
+    x: I32 = s.int_q26
+    if d > 0 and x > 0:
+        s.int_q26 = x - d if x > d else 0
+    elif d < 0 and x < 0:
+        s.int_q26 = x - d if x < d else 0
