@@ -1,27 +1,40 @@
-"""Regenerate the golden lockstep trace (only on purpose; say why in the commit message).
+"""Regenerate the golden lockstep traces (only on purpose; say why in the commit message).
 
-    python tools/regen_golden.py
+    python tools/regen_golden.py            # every golden trace
+    python tools/regen_golden.py adaptive   # one of them, by its name in GOLDENS
 """
 
 from __future__ import annotations
 
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
 from hil.config import RunConfig
 from hil.runner import run
 
-GOLDEN = Path(__file__).resolve().parents[1] / "tests" / "golden" / "etb_staircase_seed7.log"
+GOLDEN_DIR = Path(__file__).resolve().parents[1] / "tests" / "golden"
+
+# name -> (file, RunConfig keywords); tests/etb/test_etb_runs.py runs the same scenarios
+GOLDENS: dict[str, tuple[str, dict]] = {
+    "staircase": ("etb_staircase_seed7.log",
+                  dict(profile="staircase", duration_s=1.2, seed=7)),
+    # the online estimator from zero knowledge feeding the compensator and the preload
+    "adaptive": ("etb_sine_adaptive_seed3.log",
+                 dict(profile="sine", duration_s=2.0, seed=3,
+                      options={"compensation": "adaptive"}, sets={"adapt_init": "zero"})),
+}
 
 
-def main() -> None:
-    with tempfile.TemporaryDirectory() as tmp:
-        run(RunConfig(profile="staircase", duration_s=1.2, seed=7, transport="virtual",
-                      channel="golden", out=tmp, plot=False))
-        shutil.copy(Path(tmp) / "frames.log", GOLDEN)
-    print(f"wrote {GOLDEN}")
+def main(names: list[str]) -> None:
+    for name in names or list(GOLDENS):
+        file, kw = GOLDENS[name]
+        with tempfile.TemporaryDirectory() as tmp:
+            run(RunConfig(transport="virtual", channel="golden", out=tmp, plot=False, **kw))
+            shutil.copy(Path(tmp) / "frames.log", GOLDEN_DIR / file)
+        print(f"wrote {GOLDEN_DIR / file}")
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

@@ -33,7 +33,9 @@ from firmware.common.blocks.feedforward import InertiaFfParams
 from firmware.common.blocks.filters import ALPHA_EXACT_MIN_Q15
 from firmware.common.blocks.friction import FRICTION_MODES, FrictionParams
 from firmware.common.blocks.pid import PidParams
+from firmware.common.blocks.rls import RlsParams
 from firmware.common.blocks.shaper import ShaperParams
+from firmware.common.blocks.svf import SvfParams
 from firmware.common.blocks.velocity import VelocityParams
 from firmware.common.params import (
     CalibrationError,
@@ -49,8 +51,6 @@ from firmware.common.params import (
     real,
     within,
 )
-from firmware.common.blocks.rls import RlsParams
-from firmware.common.blocks.svf import SvfParams
 from firmware.etb.adapt import FrictionAdaptParams
 from firmware.etb.blocks import CurrentPiParams, DualSensorParams, SpringFfParams
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping
 from typing import Any
 
+from hil.etb.adapt_metrics import adapt_metrics
 from hil.metrics import TickChunk, tracking_metrics
 from plant_emulator.etb.time_optimal import time_optimal_step
 from plant_emulator.trace import Trace
@@ -14,8 +15,9 @@ COLUMNS = ("t_ms", "setpoint_pct", "pos_pct", "ecu_state")
 
 def etb_metrics(trace: Trace, values: Mapping[str, Any], states: Mapping[str, int]) -> dict:
     """Tracking metrics while the ECU is in RUN, plus the plant's time-optimal bound of the
-    largest step at the calibration's duty limit (``rise_time_bound_ms``). The trace is read
-    in chunks: a run of any length holds one."""
+    largest step at the calibration's duty limit (``rise_time_bound_ms``), and the online
+    friction estimation's (``hil.etb.adapt_metrics``). The trace is read in chunks: a run of
+    any length holds one."""
 
     def chunks() -> Iterator[TickChunk]:
         for c in trace.chunks(COLUMNS):
@@ -29,4 +31,5 @@ def etb_metrics(trace: Trace, values: Mapping[str, Any], states: Mapping[str, in
         bound = b["rise_time_ms"]
     rise = m.get("rise_time_ms")
     return {**m, "rise_time_bound_ms": bound,
-            "rise_time_ratio": rise / bound if bound and rise else None}
+            "rise_time_ratio": rise / bound if bound and rise else None,
+            **adapt_metrics(trace, values)}

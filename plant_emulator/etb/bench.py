@@ -29,7 +29,7 @@ Q15 = 32768.0
 TRACE_COLUMNS = (
     "setpoint_pct", "pos_pct", "vel_pct_s", "tps1_raw", "tps2_raw", "tps1_pct", "tps2_pct",
     "i_motor_a", "i_meas_a", "duty", "hbridge", "ecu_ref_pct", "i_ff_a", "i_fric_a", "stuck",
-    "fc_est_a", "ic_est_a", "trace_p",
+    "fc_est_a", "ic_est_a", "trace_p", "fc_true_a", "preload_true_a",
 )
 Q14 = 16384.0
 
@@ -127,4 +127,6 @@ class EtbBench:
         tr["fc_est_a"][i] = fc / Q10
         tr["ic_est_a"][i] = ic / Q10
         tr["trace_p"][i] = tp / Q14
+        tr["fc_true_a"][i] = p.params.coulomb / p.params.km
+        tr["preload_true_a"][i] = p.params.spring_preload / p.params.km
         p.step_tick(duty, en)

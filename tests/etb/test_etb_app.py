@@ -181,7 +181,7 @@ def test_limp_latches_when_valid_frames_return() -> None:
 def test_tx_schedule_status_10ms_diag_100ms_actuation_last() -> None:
     b = EcuBench()
     specs = {b.spec[n].frame_id: b.spec[n] for n in ("ETB_STATUS", "ETB_CONTROL", "ETB_DIAG",
-                                                      "ETB_ACTUATION")}
+                                                      "ETB_ADAPT", "ETB_ACTUATION")}
     ids = {fid: m.name for fid, m in specs.items()}
     rx = {fid: E2ERxState() for fid in ids}
     states = set()
@@ -189,7 +189,7 @@ def test_tx_schedule_status_10ms_diag_100ms_actuation_last() -> None:
         out = b.step(30.0 if t < 120 else 50.0)
         names = [ids[m.arbitration_id] for m in out]
         expected = (["ETB_STATUS", "ETB_CONTROL"] if t % 10 == 0 else []) + (
-            ["ETB_DIAG"] if t % 100 == 0 else []) + ["ETB_ACTUATION"]
+            ["ETB_DIAG", "ETB_ADAPT"] if t % 100 == 0 else []) + ["ETB_ACTUATION"]
         assert names == expected, t
         for m in out:  # every ECU stream is E2E-valid with consecutive counters
             layout = specs[m.arbitration_id].e2e

@@ -4,8 +4,6 @@ with the unix transport start real OS processes talking over Unix-domain sockets
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from hilrun import payloads, run_scenario
@@ -14,8 +12,7 @@ import hil.nodes
 from firmware.etb.calibration import build_calibration, design
 from firmware.node import make_ecu
 from plant_emulator.etb.params import DEFAULT_ETB
-
-GOLDEN = Path(__file__).resolve().parents[1] / "golden" / "etb_staircase_seed7.log"
+from tools.regen_golden import GOLDEN_DIR, GOLDENS
 
 
 # ---------------------------------------------------------------- determinism
@@ -36,12 +33,17 @@ def test_lockstep_is_bit_identical_across_runs_and_transports(tmp_path):
     assert stamped("a") == stamped("b") == stamped("u")
 
 
-def test_golden_trace(tmp_path):
-    """Regenerate on purpose only: python tools/regen_golden.py (and say why in the commit)."""
-    run_scenario(tmp_path / "g", profile="staircase", duration_s=1.2, seed=7)
-    got = payloads(tmp_path / "g" / "frames.log")
-    want = payloads(GOLDEN)
-    assert got == want
+@pytest.mark.parametrize("name", sorted(GOLDENS))
+def test_golden_trace(tmp_path, name):
+    """Regenerate on purpose only: python tools/regen_golden.py NAME (and say why in the
+    commit). ``adaptive``: the online estimator from zero knowledge driving the compensator."""
+    file, kw = GOLDENS[name]
+    kw = dict(kw)
+    compensation = kw.pop("options", {}).get("compensation")
+    if compensation:
+        kw["compensation"] = compensation
+    run_scenario(tmp_path / "g", **kw)
+    assert payloads(tmp_path / "g" / "frames.log") == payloads(GOLDEN_DIR / file)
 
 
 def test_other_seed_changes_the_trace(tmp_path):

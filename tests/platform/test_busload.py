@@ -45,16 +45,17 @@ def test_dbc_load_within_budget_at_1_mbit_lockstep() -> None:
     """E2E profile 5 costs one header byte more per frame than profile 2 did (44.8 % before),
     the sync's tick byte (freshness) one more per ms (47.8 % before): 1 ms frames of 5 + 8 + 6 +
     4 bytes (demand, sensors, actuation, sync), 10 ms ones of 5 + 8 + 7 and the 100 ms
-    diagnostics of 8: 48.785 % worst case, under the 50 % budget."""
+    diagnostics and friction estimates of 8 each: 48.92 % worst case, under the 50 % budget
+    (the estimates at 10 ms would have taken it to 50.1 %)."""
     load = bus_load_from_dbc(load_dbc(), bitrate=1_000_000, lockstep=True, worst_case=True)
     assert load["total_pct"] <= 49.0
-    assert load["total_pct"] == pytest.approx(48.785)
+    assert load["total_pct"] == pytest.approx(48.92)
     rows = {r["name"]: r for r in load["rows"]}
     assert "BENCH_SYNC" in rows
     assert all(r["dlc"] <= 8 for r in rows.values())
     assert {n: r["dlc"] for n, r in rows.items()} == {
         "THROTTLE_DEMAND": 5, "ETB_SENSORS": 8, "ETB_ACTUATION": 6, "PLANT_AUX": 5,
-        "ETB_STATUS": 8, "ETB_CONTROL": 7, "ETB_DIAG": 8, "BENCH_SYNC": 4}
+        "ETB_STATUS": 8, "ETB_CONTROL": 7, "ETB_DIAG": 8, "ETB_ADAPT": 8, "BENCH_SYNC": 4}
     sensors = rows["ETB_SENSORS"]
     assert (sensors["id"], sensors["dlc"], sensors["cycle_ms"], sensors["bits"]) == (
         0x100,

@@ -49,7 +49,7 @@ def write(tmp_path: Path, name: str, *messages: tuple[str, str], extra: str = ""
 
 def test_the_shipped_dbcs_follow_the_conventions() -> None:
     spec = etb_spec()
-    assert len(spec) == 8 and set(spec.nodes) >= {"ETB_ECU", "ETB_PLANT", "VEHICLE", "BENCH"}
+    assert len(spec) == 9 and set(spec.nodes) >= {"ETB_ECU", "ETB_PLANT", "VEHICLE", "BENCH"}
     assert all(m.e2e is not None and m.cycle_ticks for m in spec)
 
 
@@ -143,7 +143,7 @@ def test_env_overrides_dbc_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     shutil.copy(REPO / "dbc" / "etb.dbc", tmp_path / "etb.dbc")
     monkeypatch.setenv(DBC_DIR_ENV, str(tmp_path))
     assert dbc_path("etb.dbc") == tmp_path / "etb.dbc"
-    assert len(BusSpec([dbc_path("etb.dbc")])) == 7
+    assert len(BusSpec([dbc_path("etb.dbc")])) == 8
     monkeypatch.setenv(DBC_DIR_ENV, str(tmp_path / "empty"))
     with pytest.raises(DbcError, match=DBC_DIR_ENV):
         BusSpec([dbc_path("etb.dbc")])

@@ -20,7 +20,9 @@ from test_cli import _env, hil
 from firmware.common.blocks.feedforward import InertiaFfParams
 from firmware.common.blocks.friction import FrictionParams
 from firmware.common.blocks.pid import PidParams
+from firmware.common.blocks.rls import RlsParams
 from firmware.common.blocks.shaper import ShaperParams
+from firmware.common.blocks.svf import SvfParams
 from firmware.common.blocks.velocity import VelocityParams
 from firmware.common.params import (
     KINDS,
@@ -39,10 +41,11 @@ from firmware.common.params import (
     within,
 )
 from firmware.etb import calibration
+from firmware.etb.adapt import FrictionAdaptParams
 from firmware.etb.blocks import CurrentPiParams, DualSensorParams, SpringFfParams
 from firmware.etb.calibration import PARAMS, build_calibration, resolve
 
-ETB_GROUPS = ("plant model", "position loop", "shaper", "feed-forward", "friction",
+ETB_GROUPS = ("plant model", "position loop", "shaper", "feed-forward", "friction", "adaptation",
               "current loop", "sensors", "supervision")
 
 
@@ -312,7 +315,7 @@ def test_format_table_wraps_long_docs_under_the_meaning_column():
 # ----------------------------------------------------------------------------- the ETB port
 ETB_KINDS = {
     "pos_i_enable": "bool", "shaper_enable": "bool", "ff_dynamic_enable": "bool",
-    "friction_mode": "enum",
+    "friction_mode": "enum", "adapt_enable": "bool", "adapt_model": "enum", "adapt_init": "enum",
     "tps_range_lo": "int", "tps_range_hi": "int", "tps_plaus_ms": "int",
     "init_valid_ms": "int", "rx_timeout_periods": "int",
 }
@@ -324,7 +327,7 @@ def test_etb_kinds_groups_and_docs():
         assert p.kind == ETB_KINDS.get(p.name, "real"), p.name
         assert p.group in ETB_GROUPS and len(p.doc) > 30, p.name
         assert p.kind in KINDS
-    assert PARAMS["friction_mode"].choices == ("off", "coulomb", "stribeck")
+    assert PARAMS["friction_mode"].choices == ("off", "coulomb", "stribeck", "adaptive")
     for n in ("tps1_count_0", "tps1_count_100", "tps2_count_0", "tps2_count_100"):
         assert PARAMS[n].kind == "real"  # half counts are calibration points
     assert calibration.resolve is not None and calibration.CalibrationError is CalibrationError
@@ -399,17 +402,32 @@ def test_default_calibration_records_are_pinned():
                                        gain2_q16=-512125, range_lo=205, range_hi=3890,
                                        plaus_q8=1280, plaus_ticks=20)
     assert (cal.i_limit_q10, cal.rx_timeout_periods, cal.init_valid_ticks) == (8192, 10, 20)
+    assert cal.adapt == FrictionAdaptParams(
+        enable=1, svf=SvfParams(c1_q24=264935, c2_q24=2951602), g2_q16=9084558,
+        g1_q24=6055984, g0_q32=15324710, lh_q8=2048, lh_band_q8=256, pos_lo_q8=512,
+        pos_hi_q8=25088, v_db_q24=335544, hold_ticks=50, stribeck=0,
+        table_dx_log2=cal.friction.table_dx_log2, stribeck_q15=cal.friction.stribeck_q15,
+        rls=RlsParams(n=2, lambda_q30=1073383910, inv_lambda_q30=1074099857,
+                      p0_q30=1073741824, p_min_q30=1074, p_max_q30=1073741824,
+                      trace_max_q30=1073741824, theta_lo_q24=(0, 0),
+                      theta_hi_q24=(65431142, 65431142)),
+        init_q24=(12440306, 17347641, 16173236), out_alpha_q15=163, fs_ratio_q12=5325)
     assert dataclasses.astuple(calibration.design().pid) == pytest.approx(
         (0.02268008669239762,
          0.22418795371056632, 0.008709710711366213, 0.002180151530503212),
         rel=1e-15)
     # every integer record field is an int (flags/enums resolve to ints, not floats)
-    for f in dataclasses.fields(cal):
-        rec = getattr(cal, f.name)
-        if dataclasses.is_dataclass(rec):
-            for g in dataclasses.fields(rec):
-                val = getattr(rec, g.name)
+    def ints(rec) -> None:
+        for g in dataclasses.fields(rec):
+            val = getattr(rec, g.name)
+            if dataclasses.is_dataclass(val):
+                ints(val)
+            else:
                 assert all(type(x) is int for x in (val if isinstance(val, tuple) else (val,)))
+
+    for f in dataclasses.fields(cal):
+        if dataclasses.is_dataclass(getattr(cal, f.name)):
+            ints(getattr(cal, f.name))
 
 
 def test_text_and_number_overrides_build_the_same_records():
@@ -431,7 +449,7 @@ def one_error_line(r) -> str:
 
 @pytest.mark.parametrize("sets,names", [
     (["pos_i_enable=0.5"], ("pos_i_enable is a flag",)),
-    (["friction_mode=1.5"], ("friction_mode", "off, coulomb, stribeck")),
+    (["friction_mode=1.5"], ("friction_mode", "off, coulomb, stribeck, adaptive")),
     (["tps_range_lo=3000", "tps_range_hi=2000"], ("tps_range_lo=3000", "tps_range_hi=2000")),
     (["tps1_count_0=3685.5"], ("tps1_count_0=3685.5", "tps1_count_100=3685.5")),
     (["tps2_count_0=409.5"], ("tps2_count_0=409.5", "tps2_count_100=409.5")),

@@ -14,7 +14,7 @@ FRICTION_OFF = 0
 FRICTION_COULOMB = 1
 FRICTION_STRIBECK = 2
 FRICTION_ADAPTIVE = 3
-FRICTION_MODES = ("off", "coulomb", "stribeck", "adaptive")  # labels, by value (calibration enum, CLI)
+FRICTION_MODES = ("off", "coulomb", "stribeck", "adaptive")  # labels by value (enum, CLI)
 
 
 @dataclass(frozen=True, slots=True)
