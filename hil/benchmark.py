@@ -3,7 +3,9 @@
 * a lockstep run of the ``track`` profile on the ``unix`` transport (ECU and plant as separate
   processes): realtime factor (simulated s per wall s), the ECU's 1 ms task
   (``executive.tick()`` only, median and p99) beside its full loop (receive + decode + tick +
-  encode + send); the same run on ``virtual`` (both nodes in one process);
+  encode + send); the same run on ``virtual`` (both nodes in one process); the unix run again
+  with the online friction estimator off (``lockstep_estimator_off``) and with it driving the
+  compensator from zero knowledge (``lockstep_adaptive``), the cost of issue 8's adaptation;
 * where a lockstep tick's time goes (:mod:`hil.profile`, nodes in one thread, no bus): the
   compute bound and its parts (firmware tick, adapters, plant, codec, ``can.Message``, frame
   log), and what the unix run spends beyond it (the transport: system calls, wake-ups, the
@@ -35,6 +37,8 @@ from hil.runner import run
 # issue 7's targets, on this 2-core host
 TARGET_LOCKSTEP_RT_FACTOR = 15.0  # lockstep, unix transport, two processes
 TARGET_LOCKSTEP_VIRTUAL_RT_FACTOR = 30.0  # lockstep, virtual, one process
+TARGET_ADAPT_TASK_1MS_MEDIAN_US = 100.0  # issue 8: the 1 ms task with the adaptation on
+TARGET_ADAPT_LOCKSTEP_RT_FACTOR = 5.0  # issue 8: lockstep on unix with the adaptation on
 TARGET_TASK_1MS_MEDIAN_US = 50.0  # 5 % of the period
 TARGET_RT_P99_JITTER_US = 100.0
 TARGET_RT_MAX_JITTER_US = 500.0
@@ -77,13 +81,15 @@ BENCH_RT = {"both": ("auto", "off"), "auto": ("auto",), "off": ("off",)}
 
 
 def _bench_run(profile: str, mode: str, duration_s: float, channel: str, out: str,
-               keys: tuple[str, ...], rt: str = "auto",
-               transport: str = "unix") -> tuple[dict, dict]:
-    """One bench run; returns (all metrics, the reported subset)."""
+               keys: tuple[str, ...], rt: str = "auto", transport: str = "unix",
+               sets: dict[str, str] | None = None) -> tuple[dict, dict]:
+    """One bench run (``sets``: calibration values, as ``--set``); returns (all metrics, the
+    reported subset)."""
     _log(f"{mode}, profile {profile}, {duration_s:g} s simulated, {transport} transport "
-         f"({channel})" + ("" if mode == "lockstep" else f", --rt {rt}"))
+         f"({channel})" + ("" if mode == "lockstep" else f", --rt {rt}")
+         + "".join(f", {k}={v}" for k, v in (sets or {}).items()))
     cfg = RunConfig(profile=profile, duration_s=duration_s, mode=mode, transport=transport,
-                    channel=channel, out=out, plot=False, rt=rt)
+                    channel=channel, out=out, plot=False, rt=rt, sets=dict(sets or {}))
     t0 = time.monotonic()
     metrics = run(cfg)
     wall = time.monotonic() - t0
@@ -106,6 +112,12 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
     lv, lv_report = _bench_run("track", "lockstep", duration_s, f"{channel}-lv",
                                f"{out}/lockstep_virtual", ("task_1ms_p99_us",),
                                transport="virtual")
+    # issue 8: the online friction estimation's cost, estimator off and driving the compensator
+    adapt = {}
+    for name, sets in (("estimator_off", {"adapt_enable": "0"}),
+                       ("adaptive", {"friction_mode": "adaptive", "adapt_init": "zero"})):
+        _, adapt[name] = _bench_run("track", "lockstep", duration_s, f"{channel}-{name}",
+                                    f"{out}/lockstep_{name}", ("task_1ms_p99_us",), sets=sets)
     breakdown = _breakdown(ls)
     realtime = {}
     for mode in BENCH_RT[rt]:
@@ -125,6 +137,14 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
             lv.get("realtime_factor"), lambda v: v >= TARGET_LOCKSTEP_VIRTUAL_RT_FACTOR),
         "task_1ms_median_us": _target(f"<= {TARGET_TASK_1MS_MEDIAN_US:g}", task_med,
                                       lambda v: v <= TARGET_TASK_1MS_MEDIAN_US),
+        "adaptive_task_1ms_median_us": _target(
+            f"<= {TARGET_ADAPT_TASK_1MS_MEDIAN_US:g} (issue 8: adaptation on)",
+            adapt["adaptive"].get("task_1ms_median_us"),
+            lambda v: v <= TARGET_ADAPT_TASK_1MS_MEDIAN_US),
+        "adaptive_lockstep_realtime_factor": _target(
+            f">= {TARGET_ADAPT_LOCKSTEP_RT_FACTOR:g} (issue 8: adaptation on, unix)",
+            adapt["adaptive"].get("realtime_factor"),
+            lambda v: v >= TARGET_ADAPT_LOCKSTEP_RT_FACTOR),
     }
     if "realtime" in realtime:
         r = realtime["realtime"]
@@ -139,6 +159,8 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
     return {
         "lockstep": ls_report,
         "lockstep_virtual": lv_report,
+        "lockstep_estimator_off": adapt["estimator_off"],
+        "lockstep_adaptive": adapt["adaptive"],
         "breakdown": breakdown,
         **realtime,
         "machine": {**machine_before, "load_average_after": _loadavg()},

@@ -1,8 +1,9 @@
 """PNG plots of a HIL run (matplotlib Agg canvas; no display needed).
 
-``plot_run`` draws one run's per-tick trace as three stacked panels sharing the time axis
+``plot_run`` draws one run's per-tick trace as four stacked panels sharing the time axis
 [s]: (1) setpoint, TPS1, TPS2 and true plate position [%]; (2) motor current [A];
-(3) H-bridge duty [-1..1].  Periods with the ECU in LIMP are shaded light red on every
+(3) H-bridge duty [-1..1]; (4) the ECU's online friction and preload estimates against the
+plant's true values [A].  Periods with the ECU in LIMP are shaded light red on every
 panel.  It uses a private ``FigureCanvasAgg`` rather than pyplot, so it never changes the
 global matplotlib backend and is safe to call from any thread or process.
 
@@ -36,6 +37,10 @@ TRACE_KEYS = (
     "tps2_pct",
     "i_motor_a",
     "duty",
+    "fc_est_a",
+    "ic_est_a",
+    "fc_true_a",
+    "preload_true_a",
     "ecu_state",
 )
 
@@ -171,8 +176,8 @@ def plot_run(trace: Trace, out_png: Path, title: str,
 
     fig = Figure(figsize=FIG_SIZE_IN, dpi=FIG_DPI, layout="constrained")
     FigureCanvasAgg(fig)
-    ax_pos, ax_cur, ax_duty = fig.subplots(
-        3, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1.4, 1.4]}
+    ax_pos, ax_cur, ax_duty, ax_est = fig.subplots(
+        4, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1.4, 1.4, 1.4]}
     )
     fig.suptitle(title, fontsize=15)
 
@@ -191,9 +196,18 @@ def plot_run(trace: Trace, out_png: Path, title: str,
     ax_duty.axhline(0.0, color="0.5", lw=0.6)
     ax_duty.set_ylabel("duty [-1..1]", fontsize=12)
     ax_duty.set_ylim(-1.1, 1.1)
-    ax_duty.set_xlabel("time [s]", fontsize=12)
 
-    for ax in (ax_pos, ax_cur, ax_duty):
+    # the ECU's online estimates (ETB_ADAPT) against the plant's true values (seed Figs. 11-14)
+    _draw(ax_est, d, "fc_true_a", "true Fc", color="tab:blue", lw=1.0, ls="--")
+    _draw(ax_est, d, "fc_est_a", "estimated Fc", color="tab:blue", lw=1.6)
+    _draw(ax_est, d, "preload_true_a", "true preload Ic", color="tab:brown", lw=1.0, ls="--")
+    _draw(ax_est, d, "ic_est_a", "estimated Ic", color="tab:brown", lw=1.6)
+    ax_est.set_ylabel("friction, preload [A]", fontsize=12)
+    ax_est.autoscale_view()
+    ax_est.set_ylim(bottom=0.0)
+    ax_est.set_xlabel("time [s]", fontsize=12)
+
+    for ax in (ax_pos, ax_cur, ax_duty, ax_est):
         for a, b in d.limp_spans:
             ax.axvspan(a, b, color=LIMP_COLOR, alpha=LIMP_ALPHA, lw=0)
         ax.grid(True, alpha=0.35)
@@ -213,7 +227,7 @@ def plot_run(trace: Trace, out_png: Path, title: str,
         )
     if d.t_ends_s:
         t0, t1 = d.t_ends_s
-        ax_duty.set_xlim(t0, t1 if t1 > t0 else t0 + 0.001)
+        ax_est.set_xlim(t0, t1 if t1 > t0 else t0 + 0.001)
 
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -129,8 +129,11 @@ def test_bench_prints_one_json_with_every_part_and_its_targets(tmp_path: Path) -
     b = json.loads(r.stdout)
     assert b["lockstep"]["transport"] == "unixcan"
     assert b["lockstep_virtual"]["transport"] == "virtual"
-    for run in (b["lockstep"], b["lockstep_virtual"]):
+    for run in (b["lockstep"], b["lockstep_virtual"], b["lockstep_estimator_off"],
+                b["lockstep_adaptive"]):
         assert run["realtime_factor"] > 0 and run["task_1ms_median_us"] > 0
+    assert {"adaptive_task_1ms_median_us", "adaptive_lockstep_realtime_factor"} <= set(
+        b["targets"])
     parts = b["breakdown"]["parts_us_per_tick"]
     assert {"ecu_firmware_tick", "plant_physics", "codec_encode", "frame_log"} <= set(parts)
     assert all(v >= 0 for v in parts.values())
