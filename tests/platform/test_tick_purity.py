@@ -44,6 +44,9 @@ STATIC_MODULES = (
     FW_DIR / "common/states.py",
     FW_DIR / "etb/app.py",
     FW_DIR / "etb/blocks.py",
+    FW_DIR / "etb/adapt.py",  # the online friction estimation (issue 8) and its blocks
+    FW_DIR / "common/blocks/rls.py",
+    FW_DIR / "common/blocks/svf.py",
     CAN_DIR / "e2e.py",
     CAN_DIR / "com.py",
     CAN_DIR / "codec.py",
@@ -287,7 +290,8 @@ def test_tick_reaches_only_firmware_files(
                 "canlayer/codec.py", "firmware/common/dtc.py", "firmware/common/fixedpoint.py",
                 "firmware/common/blocks/pid.py", "firmware/common/blocks/shaper.py",
                 "firmware/common/blocks/filters.py", "firmware/etb/app.py",
-                "firmware/etb/blocks.py"}
+                "firmware/etb/blocks.py", "firmware/etb/adapt.py",
+                "firmware/common/blocks/rls.py", "firmware/common/blocks/svf.py"}
     assert expected <= names, expected - names
 
 
