@@ -57,6 +57,10 @@ def synthetic_trace(duration_s: float = 6.0, seed: int = 1) -> dict[str, np.ndar
         "tps2_pct": pos + 0.5 + rng.normal(0, 0.3, n),
         "i_motor_a": i_motor,
         "duty": duty,
+        "fc_est_a": 0.74 * (1 - np.exp(-t_ms / 800.0)),  # estimates converging from zero
+        "ic_est_a": 1.03 * (1 - np.exp(-t_ms / 1200.0)),
+        "fc_true_a": np.full(n, 0.74),
+        "preload_true_a": np.full(n, 1.03),
         "ecu_state": state,
     }
 
@@ -140,8 +144,8 @@ def test_a_long_run_is_drawn_from_min_max_envelopes(tmp_path: Path) -> None:
 
 
 def test_a_long_run_is_decimated_holding_one_chunk() -> None:
-    """What the decimation allocates for a 400 s trace (3.2 MB a column) stays near its
-    output (6 lines of 6 400 points), not a column."""
+    """What the decimation allocates for a 400 s trace (3.2 MB a column, 11 columns) stays near
+    its output (10 lines of 6 400 points, 2.6 MB), not the columns."""
     tr = ArrayTrace(_long_trace(400.0))
     tracemalloc.start()
     try:
@@ -149,7 +153,7 @@ def test_a_long_run_is_decimated_holding_one_chunk() -> None:
         _, peak_b = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    assert peak_b < 2.0e6, peak_b
+    assert peak_b < 3.4e6, peak_b
 
 
 _PLOT_RSS = """
@@ -161,6 +165,7 @@ states = {"INIT": 0, "RUN": 1, "LIMP": 2}
 k = np.arange(400_000)
 wild = np.where((k // 7) % 2, 100.0, 0.0)
 tr = {c: wild for c in ("setpoint_pct", "pos_pct", "tps1_pct", "tps2_pct")}
+tr |= {c: wild / 50 for c in ("fc_est_a", "ic_est_a", "fc_true_a", "preload_true_a")}
 tr |= {"t_ms": k.astype(float), "i_motor_a": wild / 10 - 5, "duty": wild / 50 - 1,
        "ecu_state": np.ones(k.size)}
 plot_run(ArrayTrace({c: v[:1] for c, v in tr.items()}), sys.argv[1] + "/warm.png", "w", states)
