@@ -86,6 +86,9 @@ GC_YOUNG_LIMIT = 5_000
 SEND_BACKLOG_FRAMES = MEMBER_QUEUE_FRAMES
 FLUSH_SLICE_NS = 100_000
 PROGRESS_EVERY_S = 0.25
+# A virtual lockstep run's single thread, when neither node has a frame to take (a silent or
+# stopped ECU, a rejected sync): it waits this long on the plant's bus between turns of the ECU.
+PEER_IDLE_S = 0.005
 
 Progress = Callable[[int, int], None]
 StartClock = Callable[[], int]  # blocks until the run starts; returns the start time (ns)
@@ -405,10 +408,13 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
               stop: threading.Event, start: StartClock, progress: Progress | None = None,
               ecu_stop_tick: int | None = None,
               sent: Callable[[list[can.Message], int], None] | None = None,
-              rt: RealtimePolicy | None = None) -> LoopStats:
+              rt: RealtimePolicy | None = None,
+              peer: Callable[[], bool] | None = None) -> LoopStats:
     """Run every tick of ``node``; a stall or a send failure ends it with ``st.error`` set.
     ``sent(frames, k)`` sees the frames of tick ``k`` once they are on the bus.
-    Realtime: ``rt`` says how it waits (every period is run, a late one as soon as possible)."""
+    Realtime: ``rt`` says how it waits (every period is run, a late one as soon as possible).
+    Lockstep, ``peer``: the ECU runs in this thread (a ``virtual`` run: :meth:`EcuLockstep.turn`);
+    it gets a turn whenever the plant has nothing to read, and says whether it took a frame."""
     st = LoopStats()
     n = node.n_ticks
     rt = rt or RealtimePolicy()
@@ -464,7 +470,8 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
                         if ecu_stop_tick is None or ecu_stop_tick > k:
                             silent_left = POST_SILENCE_TICKS
                         break
-                    msg = _recv_polling(bus, min(left, RECV_SLICE_S), poll_ns)
+                    msg = (_recv_polling(bus, min(left, RECV_SLICE_S), poll_ns) if peer is None
+                           else _recv_turns(bus, min(left, PEER_IDLE_S), peer))
                     if msg is None:
                         continue
                     done = node.on_frame(msg, k)
@@ -472,6 +479,8 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
                     if done:
                         break
             else:
+                if peer is not None:
+                    peer()  # the ECU of this thread, silent but maybe not gone
                 while (msg := bus.recv(timeout=0.0)) is not None:
                     node.on_frame(msg, k)
                     rx_pending.append((msg, k, node.last_rx_own))
@@ -551,38 +560,102 @@ def _recv_polling(bus: can.BusABC, timeout_s: float, poll_ns: int) -> can.Messag
     return bus.recv(timeout=timeout_s)
 
 
+class EcuLockstep:
+    """The ECU's lockstep loop, one frame at a time: one tick per accepted BENCH_SYNC,
+    ``n_ticks`` in all (or until an ``ecu-stop`` fault).
+
+    :func:`run_ecu_lockstep` blocks in :meth:`step`; a ``virtual`` run, whose two nodes share
+    one thread, gives it a :meth:`turn` whenever the plant waits for it (``run_plant``'s
+    ``peer``): every frame that is there, never waiting.
+    """
+
+    def __init__(self, node: EcuNode, bus: can.BusABC, stop: threading.Event, n_ticks: int,
+                 wdg: TaskWatchdog | None = None) -> None:
+        self.node, self.bus, self.stop, self.n_ticks, self.wdg = node, bus, stop, n_ticks, wdg
+        self.st = LoopStats()
+        self.poll_ns = LOCKSTEP_POLL_NS if _polls(bus) else 0
+        self.ended = False
+        self.rx_ns = 0
+        self.t_start = time.perf_counter_ns()
+        self.last_sync = time.monotonic()
+
+    def begin(self) -> None:
+        """The run starts now (the guard's clock and the loop's wall time)."""
+        self.t_start = time.perf_counter_ns()
+        self.last_sync = time.monotonic()
+
+    @property
+    def running(self) -> bool:
+        return not (self.ended or self.stop.is_set() or self.node.stopped
+                    or self.st.ticks >= self.n_ticks)
+
+    def step(self, timeout_s: float = RECV_SLICE_S) -> bool:
+        """Take one frame, waiting up to ``timeout_s`` for it; False once the loop has ended."""
+        if not self.running:
+            return False
+        self._take(_recv_polling(self.bus, timeout_s, self.poll_ns))
+        return not self.ended
+
+    def turn(self) -> bool:
+        """Take every frame there is now, never waiting; True if there was any."""
+        took = False
+        bus = self.bus
+        while self.running:
+            msg = bus.recv(timeout=0.0)
+            self._take(msg)
+            if msg is None:
+                break
+            took = True
+        return took
+
+    def _take(self, msg: can.Message | None) -> None:
+        try:
+            if msg is not None:
+                t0 = time.perf_counter_ns()
+                is_sync = self.node.on_frame(msg)
+                self.rx_ns += time.perf_counter_ns() - t0
+                if is_sync:
+                    self.last_sync = time.monotonic()
+                    _ecu_tick(self.node, self.bus, self.st, self.rx_ns, self.wdg)
+                    self.rx_ns = 0
+                    return
+            # The guard runs on every other frame too, not only on silence: a third member's
+            # stream of frames must not keep a lockstep alive whose plant has stopped.
+            if time.monotonic() - self.last_sync > LOCKSTEP_GUARD_S:
+                tick = self.node.tick_count
+                self.st.lockstep_lost_at_tick = tick
+                self.st.error = (f"no accepted BENCH_SYNC for {LOCKSTEP_GUARD_S:g} s after tick "
+                                 f"{tick}: the plant is stopped or gone")
+                self.ended = True
+        except NodeFailure as exc:
+            self.st.error = str(exc)
+            self.ended = True
+
+    def end(self) -> LoopStats:
+        self.ended = True
+        self.st.wall_s = (time.perf_counter_ns() - self.t_start) / 1e9
+        return self.st
+
+
+def _recv_turns(bus: can.BusABC, timeout_s: float, peer: Callable[[], bool]) -> can.Message | None:
+    """A frame from ``bus``, giving ``peer`` (a node of this thread) turns while there is
+    none; once neither has anything, wait up to ``timeout_s`` (only another thread, a third
+    member of the bus, can send then)."""
+    while (msg := bus.recv(timeout=0.0)) is None:
+        if not peer():
+            return bus.recv(timeout=timeout_s)
+    return msg
+
+
 def run_ecu_lockstep(node: EcuNode, bus: can.BusABC, stop: threading.Event, start: StartClock,
                      n_ticks: int, wdg: TaskWatchdog | None = None) -> LoopStats:
     """One tick per accepted BENCH_SYNC, ``n_ticks`` in all (or until an ``ecu-stop`` fault)."""
-    st = LoopStats()
-    poll_ns = LOCKSTEP_POLL_NS if _polls(bus) else 0
+    lk = EcuLockstep(node, bus, stop, n_ticks, wdg)
     start()
-    t_start = time.perf_counter_ns()
-    rx_ns = 0
-    last_sync = time.monotonic()
-    try:
-        while not stop.is_set() and not node.stopped and st.ticks < n_ticks:
-            msg = _recv_polling(bus, RECV_SLICE_S, poll_ns)
-            if msg is not None:
-                t0 = time.perf_counter_ns()
-                is_sync = node.on_frame(msg)
-                rx_ns += time.perf_counter_ns() - t0
-                if is_sync:
-                    last_sync = time.monotonic()
-                    _ecu_tick(node, bus, st, rx_ns, wdg)
-                    rx_ns = 0
-                    continue
-            # The guard runs on every other frame too, not only on silence: a third member's
-            # stream of frames must not keep a lockstep alive whose plant has stopped.
-            if time.monotonic() - last_sync > LOCKSTEP_GUARD_S:
-                st.lockstep_lost_at_tick = node.tick_count
-                st.error = (f"no accepted BENCH_SYNC for {LOCKSTEP_GUARD_S:g} s after tick "
-                            f"{node.tick_count}: the plant is stopped or gone")
-                break
-    except NodeFailure as exc:
-        st.error = str(exc)
-    st.wall_s = (time.perf_counter_ns() - t_start) / 1e9
-    return st
+    lk.begin()
+    while lk.step():
+        pass
+    return lk.end()
 
 
 def run_ecu_realtime(node: EcuNode, bus: can.BusABC, stop: threading.Event, start: StartClock,

@@ -31,6 +31,8 @@ from canlayer.timebase import TICK_S
 from firmware.node import build_com_rx, make_ecu
 from hil.config import RunConfig, n_ticks
 from hil.drivers import (
+    EcuLockstep,
+    LoopStats,
     StartClock,
     TaskWatchdog,
     realtime_policy,
@@ -58,48 +60,70 @@ def _means(rt_apply: RtApply | None) -> tuple[RtMeans, dict]:
     return means, {**means.as_dict(), "spin_us": policy.spin_ns // 1000}
 
 
+class EcuSession:
+    """The ECU of a run, built from the bus's DBC, under its task watchdog; :meth:`finish`
+    writes its report (also when its loop ended with an error or a stop request)."""
+
+    def __init__(self, cfg: RunConfig, after_watchdog: Callable[[], None] | None = None,
+                 rt_apply: RtApply | None = None) -> None:
+        target = cfg.get_target()
+        faults = cfg.parsed_faults(target)
+        self.cfg = cfg
+        self.n = n_ticks(cfg)
+        self.ecu = make_ecu(target.ecu, target.bus_spec(), cfg.calibration_overrides(target),
+                            ecu_stop_tick(faults), ecu_stop_tick(faults, "ecu-hang"))
+        self.path = Path(cfg.out) / ECU_REPORT
+        self.after_watchdog = after_watchdog
+        self.record: dict = {}
+        self.wdg = TaskWatchdog(WATCHDOG_S, self._trip)
+        self.means, rec = _means(rt_apply)  # the watchdog's thread exists: it gets them too
+        self.record.update(rec)
+
+    def _trip(self, tick: int) -> None:
+        ecu = self.ecu
+        error = (f"ECU watchdog: the firmware task did not return for {WATCHDOG_S:g} s at "
+                 f"tick {tick} (hung)")
+        write_json(self.path, {"ecu": ecu.report(), "loop": {"error": error}, "error": error,
+                               "watchdog_tick": tick, "interrupted": False,
+                               "rt_means": self.record})
+        if self.after_watchdog is not None:
+            self.after_watchdog()  # a child process ends here, as a watchdog resets the MCU
+        ecu.reset_requested = True  # in a thread: the stuck task is let go
+
+    def lockstep(self, bus: can.BusABC, stop: threading.Event) -> EcuLockstep:
+        return EcuLockstep(self.ecu, bus, stop, self.n, self.wdg)
+
+    def run(self, bus: can.BusABC, stop: threading.Event, start: StartClock) -> LoopStats:
+        if self.cfg.lockstep:
+            return run_ecu_lockstep(self.ecu, bus, stop, start, self.n, self.wdg)
+        return run_ecu_realtime(self.ecu, bus, stop, start, self.n, self.wdg,
+                                realtime_policy(self.means.fifo, self.means.gc_frozen))
+
+    def finish(self, st: LoopStats, stop: threading.Event) -> dict:
+        self.wdg.close()
+        if self.wdg.tripped_at is not None:  # a thread-mode ECU whose task returned after all
+            return json.loads(self.path.read_text())
+        ecu = self.ecu
+        report = {"ecu": ecu.report(), "loop": st.summary(), "error": st.error,
+                  "interrupted": stop.is_set() and st.ticks < self.n and not ecu.stopped,
+                  "peak_rss_mb": peak_rss_mb(), "rt_means": self.record,
+                  "histograms": st.histograms()}
+        write_json(self.path, report)
+        return report
+
+
 def run_ecu_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start: StartClock,
                  ready: Callable[[], None] | None = None,
                  after_watchdog: Callable[[], None] | None = None,
                  rt_apply: RtApply | None = None) -> dict:
-    target = cfg.get_target()
-    faults = cfg.parsed_faults(target)
-    ecu = make_ecu(target.ecu, target.bus_spec(), cfg.calibration_overrides(target),
-                   ecu_stop_tick(faults), ecu_stop_tick(faults, "ecu-hang"))
-    path = Path(cfg.out) / ECU_REPORT
-    record: dict = {}
-
-    def trip(tick: int) -> None:
-        error = (f"ECU watchdog: the firmware task did not return for {WATCHDOG_S:g} s at "
-                 f"tick {tick} (hung)")
-        write_json(path, {"ecu": ecu.report(), "loop": {"error": error}, "error": error,
-                          "watchdog_tick": tick, "interrupted": False, "rt_means": record})
-        if after_watchdog is not None:
-            after_watchdog()  # a child process ends here, as a watchdog resets the MCU
-        ecu.reset_requested = True  # in a thread: the stuck task is let go
-
-    wdg = TaskWatchdog(WATCHDOG_S, trip)
-    means, rec = _means(rt_apply)  # the watchdog's thread exists: it gets its means too
-    record.update(rec)
+    session = EcuSession(cfg, after_watchdog, rt_apply)
     if ready is not None:
         ready()  # only once the firmware is built: a start-up failure is seen as one
-    n = n_ticks(cfg)
     try:
-        if cfg.lockstep:
-            st = run_ecu_lockstep(ecu, bus, stop, start, n, wdg)
-        else:
-            st = run_ecu_realtime(ecu, bus, stop, start, n, wdg,
-                                  realtime_policy(means.fifo, means.gc_frozen))
+        st = session.run(bus, stop, start)
     finally:
-        wdg.close()
-    if wdg.tripped_at is not None:  # a thread-mode ECU whose task returned after all
-        return json.loads(path.read_text())
-    report = {"ecu": ecu.report(), "loop": st.summary(), "error": st.error,
-              "interrupted": stop.is_set() and st.ticks < n and not ecu.stopped,
-              "peak_rss_mb": peak_rss_mb(), "rt_means": record,
-              "histograms": st.histograms()}
-    write_json(path, report)
-    return report
+        session.wdg.close()
+    return session.finish(st, stop)
 
 
 class ShadowReceiver:
@@ -133,9 +157,11 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
                    setpoints: Sequence[float], ready: Callable[[], None] | None = None,
                    progress: Callable[[int, int], None] | None = None,
                    alive: Callable[[], None] | None = None,
-                   rt_apply: RtApply | None = None) -> dict:
+                   rt_apply: RtApply | None = None,
+                   peer: Callable[[], bool] | None = None) -> dict:
     """Run the plant node; ``progress(k, n)`` after ticks, ``alive()`` while it packs its trace
-    after the last one (seconds for a long run)."""
+    after the last one (seconds for a long run); ``peer``: the lockstep ECU of this thread
+    (``run_plant``)."""
     target = cfg.get_target()
     spec = target.bus_spec()
     rundir = Path(cfg.out)
@@ -152,7 +178,7 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
     try:
         st = run_plant(node, bus, log, cfg.lockstep, stop, start, progress, ecu_stop_tick(faults),
                        shadow if shadow is not None and shadow.needed else None,
-                       realtime_policy(means.fifo, means.gc_frozen))
+                       realtime_policy(means.fifo, means.gc_frozen), peer)
     finally:
         log.close()
         node.trace.close(rundir / "trace.npz", alive)

@@ -37,6 +37,7 @@ from hil.nodes import (
     ECU_REPORT,
     PLANT_REPORT,
     TRACE_PARTS,
+    EcuSession,
     progress_printer,
     run_ecu_node,
     run_plant_node,
@@ -146,6 +147,8 @@ def _run_threads(cfg: RunConfig, setpoints: Sequence[float],
                  stop: threading.Event) -> str | None:
     ecu_bus = can.Bus(interface="virtual", channel=cfg.channel, receive_own_messages=False)
     plant_bus = can.Bus(interface="virtual", channel=cfg.channel, receive_own_messages=False)
+    if cfg.lockstep:
+        return _run_one_thread(cfg, setpoints, stop, ecu_bus, plant_bus)
     ecu_stop = threading.Event()
     errors: list[BaseException] = []
     ready = threading.Barrier(2)
@@ -179,6 +182,28 @@ def _run_threads(cfg: RunConfig, setpoints: Sequence[float],
         plant_bus.shutdown()
     if errors:
         raise errors[0]
+    return None
+
+
+def _run_one_thread(cfg: RunConfig, setpoints: Sequence[float], stop: threading.Event,
+                    ecu_bus: can.BusABC, plant_bus: can.BusABC) -> str | None:
+    """A virtual lockstep run: both nodes in this thread. The protocol strictly alternates, so
+    the plant gives the ECU a turn whenever it waits for the ECU's frames (``run_plant``'s
+    ``peer``); no thread switch and no wake-up per tick. Each node keeps its own bus: the
+    frames still go through python-can's virtual channel, where other members may join."""
+    ecu_stop = threading.Event()
+    try:
+        session = EcuSession(cfg)
+        lk = session.lockstep(ecu_bus, ecu_stop)
+        try:
+            run_plant_node(cfg, plant_bus, stop, lambda: (lk.begin(), time.monotonic_ns())[1],
+                           setpoints, progress=progress_printer(), peer=lk.turn)
+        finally:
+            ecu_stop.set()
+            session.finish(lk.end(), ecu_stop)
+    finally:
+        ecu_bus.shutdown()
+        plant_bus.shutdown()
     return None
 
 
