@@ -32,6 +32,7 @@ from pathlib import Path
 import can
 
 from canlayer.transport import TransportError
+from canlayer.transport.virtual import VirtualBus
 from hil.config import RunConfig, RunError, n_ticks, validate
 from hil.nodes import (
     ECU_REPORT,
@@ -145,8 +146,10 @@ def _report_error(path: Path) -> str | None:
 
 def _run_threads(cfg: RunConfig, setpoints: Sequence[float],
                  stop: threading.Event) -> str | None:
-    ecu_bus = can.Bus(interface="virtual", channel=cfg.channel, receive_own_messages=False)
-    plant_bus = can.Bus(interface="virtual", channel=cfg.channel, receive_own_messages=False)
+    # python-can's virtual bus (the same channel registry: a can.Bus(interface="virtual") of
+    # this process on the channel joins it), with a cheaper copy per frame
+    ecu_bus = VirtualBus(channel=cfg.channel, receive_own_messages=False)
+    plant_bus = VirtualBus(channel=cfg.channel, receive_own_messages=False)
     if cfg.lockstep:
         return _run_one_thread(cfg, setpoints, stop, ecu_bus, plant_bus)
     ecu_stop = threading.Event()

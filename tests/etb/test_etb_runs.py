@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 from hilrun import payloads, run_scenario
@@ -34,6 +35,27 @@ def test_lockstep_is_bit_identical_across_runs_and_transports(tmp_path):
         return [(ln.split()[0], ln.split()[2]) for ln in lines]
 
     assert stamped("a") == stamped("b") == stamped("u")
+    # the virtual run's one thread and the unix run's two processes compute the same loop
+    with np.load(tmp_path / "a" / "trace.npz") as va, np.load(tmp_path / "u" / "trace.npz") as un:
+        assert va.files == un.files
+        for col in va.files:
+            assert np.array_equal(va[col], un[col]), col
+
+
+def test_a_python_can_member_on_the_virtual_channel_sees_every_frame(tmp_path):
+    """A virtual lockstep run's nodes share one thread, but their frames still go over
+    python-can's virtual channel: another python-can client of the process that joins it
+    receives the run's frames, those of frames.log in the same order."""
+    member = can.Bus(interface="virtual", channel="test-member-run")
+    try:
+        run_scenario(tmp_path / "member-run", profile="step", duration_s=0.3, seed=2)
+        seen = []
+        while (msg := member.recv(timeout=0.0)) is not None:
+            seen.append((f"{msg.arbitration_id:03X}", msg.data.hex().upper()))
+    finally:
+        member.shutdown()
+    assert seen == payloads(tmp_path / "member-run" / "frames.log")
+    assert len(seen) > 4 * 300
 
 
 def test_golden_trace(tmp_path):

@@ -124,6 +124,37 @@ def test_a_hung_task_in_the_thread_mode_is_reported_too(tmp_path: Path) -> None:
         run_scenario(tmp_path / "h", profile="step", duration_s=2.0, faults=["ecu-hang@0.5"])
 
 
+def test_a_silent_ecu_in_the_one_thread_virtual_run_ends_with_an_error(tmp_path: Path,
+                                                                       monkeypatch) -> None:
+    """A virtual lockstep run has both nodes in one thread: an ECU that goes silent without a
+    planned fault (its task returns, but it sends nothing from tick 300) must still be found
+    by the plant's lockstep guard, the run ending with an error and not hanging."""
+    import hil.nodes
+    from hil.runner import RunFailed
+
+    real = hil.nodes.make_ecu
+
+    def make_silent(*args, **kwargs):  # type: ignore[no-untyped-def]
+        node = real(*args, **kwargs)
+        tick = node.tick
+
+        def silent_from_300():  # type: ignore[no-untyped-def]
+            out = tick()
+            return out if node.tick_count <= 300 else []
+
+        node.tick = silent_from_300
+        return node
+
+    monkeypatch.setattr(hil.nodes, "make_ecu", make_silent)
+    t0 = time.monotonic()
+    with pytest.raises(RunFailed, match="no accepted ETB_ACTUATION from the ECU.*lockstep lost"):
+        run_scenario(tmp_path / "s", profile="step", duration_s=5.0)
+    assert time.monotonic() - t0 < 60  # a backstop, not a timing bound
+    m = json.loads((tmp_path / "s" / "metrics.json").read_text())
+    assert m["lockstep_lost_at_ms"] == 300
+    assert_log_parseable(tmp_path / "s" / "frames.log", 300)
+
+
 def test_two_runs_at_once_without_a_channel_do_not_mix(tmp_path: Path) -> None:
     kw = ("--profile", "staircase", "--duration", "1.2", "--seed", "7", "--transport", "unix",
           "--no-plot")
