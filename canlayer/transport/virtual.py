@@ -11,6 +11,11 @@ behaviour:
   generic copy machinery; the copy has the same fields (its own ``bytearray``, the sender's
   channel id, ``is_rx`` as python-can sets it, the send time as its timestamp unless
   ``preserve_timestamps``);
+* a member's receive queue is a ``queue.SimpleQueue`` (put and get in C, no Python lock and
+  condition per frame) where python-can's is an unbounded ``queue.Queue``: both take
+  python-can's ``put(msg, block=True, timeout=...)`` and ``get(block=True, timeout=...)``, so a
+  python-can sender reaches this member as it reaches any other (a bounded ``rx_queue_size``
+  keeps python-can's own ``queue.Queue``, which can be full);
 * a non-blocking ``recv(timeout=0)`` on an empty queue returns at once instead of raising and
   catching ``queue.Empty`` (a lockstep run polls its bus that way once per tick and node).
 """
@@ -19,14 +24,40 @@ from __future__ import annotations
 
 import queue
 import time
+from typing import Any
 
-from can import CanOperationError, Message
+from can import BusABC, CanOperationError, Message
+from can.bus import CanProtocol
 from can.interfaces.virtual import VirtualBus as _PythonCanVirtualBus
+from can.interfaces.virtual import channels, channels_lock
 
 __all__ = ["VirtualBus"]
 
 
 class VirtualBus(_PythonCanVirtualBus):
+    def __init__(self, channel: Any = "channel-0", receive_own_messages: bool = False,
+                 rx_queue_size: int = 0, preserve_timestamps: bool = False,
+                 protocol: CanProtocol = CanProtocol.CAN_20, **kwargs: Any) -> None:
+        if rx_queue_size:
+            super().__init__(channel, receive_own_messages, rx_queue_size, preserve_timestamps,
+                             protocol, **kwargs)
+            return
+        # python-can's VirtualBus.__init__ (4.x), with an unbounded SimpleQueue as the queue
+        BusABC.__init__(self, channel=channel, receive_own_messages=receive_own_messages,
+                        **kwargs)
+        self.channel_id = channel
+        self._can_protocol = protocol
+        self.channel_info = f"Virtual bus channel {self.channel_id}"
+        self.receive_own_messages = receive_own_messages
+        self.preserve_timestamps = preserve_timestamps
+        self._open = True
+        with channels_lock:
+            if self.channel_id not in channels:
+                channels[self.channel_id] = []
+            self.channel = channels[self.channel_id]
+            self.queue = queue.SimpleQueue()  # type: ignore[assignment]
+            self.channel.append(self.queue)
+
     def send(self, msg: Message, timeout: float | None = None) -> None:
         self._check_if_open()
         timestamp = msg.timestamp if self.preserve_timestamps else time.time()
@@ -52,7 +83,7 @@ class VirtualBus(_PythonCanVirtualBus):
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         if timeout is not None and timeout <= 0:
             self._check_if_open()
-            if not self.queue.queue:  # empty now; a frame put meanwhile is read next time
+            if self.queue.empty():  # empty now; a frame put meanwhile is read next time
                 return None, False
             try:
                 return self.queue.get_nowait(), False

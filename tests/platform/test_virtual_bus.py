@@ -87,3 +87,21 @@ def test_a_full_member_queue_is_a_can_error_and_a_timed_recv_waits(channel: str)
         full.shutdown()
     with pytest.raises(can.CanOperationError):
         ours.recv(timeout=0.0)
+
+
+def test_its_state_is_python_can_s_but_for_the_queue(channel: str) -> None:
+    """The constructor follows python-can's (it differs only in the queue type), so a
+    python-can upgrade that adds state to VirtualBus shows up here."""
+    ours = VirtualBus(channel=channel, receive_own_messages=True, preserve_timestamps=True)
+    theirs = PythonCanVirtualBus(channel=channel, receive_own_messages=True,
+                                 preserve_timestamps=True)
+    bounded = VirtualBus(channel=channel, rx_queue_size=3)  # python-can's own bounded queue
+    try:
+        mine = {k: v for k, v in vars(ours).items() if k != "queue"}
+        assert mine == {k: v for k, v in vars(theirs).items() if k != "queue"}
+        assert ours.channel is theirs.channel and ours.queue in ours.channel
+        assert type(bounded.queue) is type(theirs.queue)
+    finally:
+        for bus in (ours, theirs, bounded):
+            bus.shutdown()
+    assert channel not in can.interfaces.virtual.channels  # every member left the registry
