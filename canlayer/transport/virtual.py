@@ -16,8 +16,10 @@ behaviour:
   python-can's ``put(msg, block=True, timeout=...)`` and ``get(block=True, timeout=...)``, so a
   python-can sender reaches this member as it reaches any other (a bounded ``rx_queue_size``
   keeps python-can's own ``queue.Queue``, which can be full);
-* a non-blocking ``recv(timeout=0)`` on an empty queue returns at once instead of raising and
-  catching ``queue.Empty`` (a lockstep run polls its bus that way once per tick and node).
+* a non-blocking ``recv(timeout=0)`` takes the frame that is there, or returns None at once,
+  without ``BusABC.recv``'s clock reads and without raising and catching ``queue.Empty`` (a
+  lockstep run receives every frame that way); as ``BusABC.recv(timeout=0)`` it returns None
+  when the frame there does not pass the bus's filters.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import time
 from typing import Any
 
 from can import BusABC, CanOperationError, Message
-from can.bus import CanProtocol
+from can.bus import LOG, CanProtocol
 from can.interfaces.virtual import VirtualBus as _PythonCanVirtualBus
 from can.interfaces.virtual import channels, channels_lock
 
@@ -79,6 +81,22 @@ class VirtualBus(_PythonCanVirtualBus):
                 all_sent = False
         if not all_sent:
             raise CanOperationError("Could not send message to one or more recipients")
+
+    def recv(self, timeout: float | None = None) -> Message | None:
+        if timeout is None or timeout > 0:
+            return super().recv(timeout)
+        self._check_if_open()
+        q = self.queue
+        if q.empty():
+            return None
+        try:
+            msg = q.get_nowait()
+        except queue.Empty:  # another thread read this member's queue meanwhile
+            return None
+        if self._filters is None or self._matches_filters(msg):
+            LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
+            return msg
+        return None
 
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         if timeout is not None and timeout <= 0:
