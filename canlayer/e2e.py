@@ -32,7 +32,10 @@ of ``b"123456789"`` is 0x29B1), computed over the frame's bytes after the two CR
 included) and then the data id, low byte first, then high byte. This is exactly
 ``cantools.autosar.end_to_end.compute_profile5_crc(payload, data_id)``; the tests compare both.
 The table is built at import with the same shift-and-xor loop a target's start-up code would
-use, so no magic constants are pasted in.
+use, so no magic constants are pasted in. ``crc16_profile5`` (every frame, both ways) takes two
+bytes per step through a 65536-entry table derived from it (``CRC16_TABLE2``: 128 KiB as u16 on
+a target, ~2 MiB as a Python tuple; half the steps of the byte-wise loop, bit for bit the same
+CRC); ``crc16_ccitt_false`` stays byte-wise.
 
 Receiver rules (``e2e_check``), AUTOSAR ``E2E_P05Check``-like, in the order they are applied:
 
@@ -162,15 +165,34 @@ def crc16_ccitt_false(data: bytes | bytearray, crc: U16 = CRC16_INIT) -> U16:
     return crc ^ CRC16_XOR_OUT
 
 
+def _build_crc16_table2(table: tuple[int, ...]) -> tuple[int, ...]:
+    """Two bytes per step: entry ``w`` is the CRC register after the bytes ``w >> 8`` and
+    ``w & 0xFF`` went through two byte-wise steps from a register of 0. A step from register
+    ``crc`` over bytes ``b0, b1`` is then ``table2[crc ^ (b0 << 8 | b1)]`` (a 16-bit register
+    is shifted out whole by 16 bits, so only the xor of it and the two bytes matters)."""
+    out = []
+    for w in range(1 << 16):
+        t = table[w >> 8]
+        out.append(((t << 8) & 0xFFFF) ^ table[(w & 0xFF) ^ (t >> 8)])
+    return tuple(out)
+
+
+CRC16_TABLE2: tuple[int, ...] = _build_crc16_table2(CRC16_TABLE)
+
+
 def crc16_profile5(payload: bytes | bytearray, data_id: U16) -> U16:
     """Profile-5 CRC of a frame: over bytes 2.. (the CRC bytes excluded), then the data id, low
-    byte first."""
-    table = CRC16_TABLE
+    byte first; two bytes per step (``CRC16_TABLE2``), an odd last payload byte alone."""
+    table2 = CRC16_TABLE2
     crc: U16 = CRC16_INIT
-    for i in range(CRC_BYTES, len(payload)):
-        crc = ((crc << 8) & 0xFFFF) ^ table[(crc >> 8) ^ payload[i]]
-    crc = ((crc << 8) & 0xFFFF) ^ table[(crc >> 8) ^ (data_id & 0xFF)]
-    crc = ((crc << 8) & 0xFFFF) ^ table[(crc >> 8) ^ (data_id >> 8)]
+    n: int = len(payload)
+    i: int = CRC_BYTES
+    while i + 1 < n:
+        crc = table2[crc ^ ((payload[i] << 8) | payload[i + 1])]
+        i += 2
+    if i < n:
+        crc = ((crc << 8) & 0xFFFF) ^ CRC16_TABLE[(crc >> 8) ^ payload[i]]
+    crc = table2[crc ^ (((data_id & 0xFF) << 8) | (data_id >> 8))]
     return crc ^ CRC16_XOR_OUT
 
 

@@ -82,6 +82,15 @@ def test_crc_matches_cantools_profile5(payload: bytes, data_id: int) -> None:
     assert crc16_profile5(payload, data_id) == compute_profile5_crc(payload, data_id)
 
 
+@given(st.binary(max_size=8), data_ids)
+def test_the_two_byte_steps_give_the_byte_wise_crc(payload: bytes, data_id: int) -> None:
+    """crc16_profile5 steps two bytes at a time (CRC16_TABLE2): the byte-wise CRC of the same
+    bytes, odd lengths and frames shorter than the CRC field included."""
+    tail = payload[2:] + bytes([data_id & 0xFF, data_id >> 8])
+    assert crc16_profile5(payload, data_id) == crc16_ccitt_false(tail)
+    assert len(e2e.CRC16_TABLE2) == 1 << 16
+
+
 @given(st.binary(min_size=3, max_size=3), data_ids)
 def test_crc_of_a_header_only_frame_matches_cantools_computation(payload: bytes,
                                                                  data_id: int) -> None:
