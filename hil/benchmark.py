@@ -106,7 +106,7 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
     lv, lv_report = _bench_run("track", "lockstep", duration_s, f"{channel}-lv",
                                f"{out}/lockstep_virtual", ("task_1ms_p99_us",),
                                transport="virtual")
-    breakdown = _breakdown(ls)
+    breakdown = _breakdown(ls, lv)
     realtime = {}
     for mode in BENCH_RT[rt]:
         name = "realtime" if mode == "auto" else f"realtime_rt_{mode}"
@@ -150,9 +150,10 @@ def _target(text: str, value: float | int | None, ok: Callable[[float], bool]) -
     return {"target": text, "value": value, "met": value is not None and bool(ok(value))}
 
 
-def _breakdown(lockstep: dict) -> dict:
-    """The in-process split (:mod:`hil.profile`) and what the unix lockstep run spent beyond
-    the in-process compute bound (transport and scheduling), in us per simulated tick."""
+def _breakdown(lockstep: dict, virtual: dict | None = None) -> dict:
+    """The in-process split (:mod:`hil.profile`) and what the unix and the virtual lockstep
+    runs spent beyond the in-process compute bound (transport and scheduling), in us per
+    simulated tick."""
     from hil.profile import clean_pass, split_pass
 
     _log(f"breakdown: {BREAKDOWN_S:g} s of track in one thread, no bus")
@@ -164,6 +165,8 @@ def _breakdown(lockstep: dict) -> dict:
     parts = {k: round(v["us_per_tick"], 2) for k, v in split.items()}
     factor = lockstep.get("realtime_factor")
     unix_us = 1000.0 / factor if factor else None
+    v_factor = (virtual or {}).get("realtime_factor")
+    virtual_us = 1000.0 / v_factor if v_factor else None
     return {
         "in_process_us_per_tick": round(clean_us, 2),
         "in_process_realtime_factor": round(1000.0 / clean_us, 2),
@@ -171,6 +174,9 @@ def _breakdown(lockstep: dict) -> dict:
         "unix_us_per_tick": round(unix_us, 2) if unix_us else None,
         "transport_and_scheduling_us_per_tick": (round(unix_us - clean_us, 2) if unix_us
                                                  else None),
+        "virtual_us_per_tick": round(virtual_us, 2) if virtual_us else None,
+        "virtual_transport_us_per_tick": (round(virtual_us - clean_us, 2) if virtual_us
+                                          else None),
     }
 
 

@@ -24,7 +24,9 @@ firmware task that does not return is caught by :class:`TaskWatchdog`, a thread 
 block (the hardware watchdog beside the CPU).
 
 These drivers are the only code that reads the clock. The same functions run in a child process
-(unix / socketcan transports) or in a thread (virtual transport).
+(unix / socketcan transports) or in a thread (virtual transport, realtime). A virtual lockstep
+run has both nodes in one thread: ``run_plant`` gives the ECU's :class:`EcuLockstep` a turn
+whenever it waits for the ECU (``peer``), so a tick costs no thread switch.
 """
 
 from __future__ import annotations
@@ -54,8 +56,8 @@ RECV_SLICE_S = 0.1  # waits are cut in slices so that a stop request is seen qui
 # Lockstep across processes: a node waiting for its peer's frames polls for this long before it
 # blocks. The peer's work per tick is ~50-100 us, and waking a blocked process costs about as
 # much again on this host (measured by `hil bench`: transport and scheduling took 160 us of a
-# 240 us tick with blocking waits). Not on `virtual`: its nodes are threads of one process, and
-# a polling thread would hold the GIL the other needs.
+# 240 us tick with blocking waits). Not on `virtual`: a lockstep run has both nodes in one thread
+# (it never waits for the other), and two polling threads would pass the GIL only every 5 ms.
 LOCKSTEP_POLL_NS = 300_000
 # Sleep-then-spin: sleep until SPIN_NS_* before a deadline, then spin to it. The margin should
 # cover the sleep's usual lateness, no more (a spinning core is taken from everyone else).

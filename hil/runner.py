@@ -1,11 +1,12 @@
 """``hil run``: validate a scenario, start the plant and the ECU together, watch them, collect
 the results, and report every failure as one.
 
-The ``virtual`` transport runs both nodes in this process (two threads on python-can's in-process
-bus); ``unix`` and ``socketcan`` start them as child processes (``hil.processes``). Both nodes
-are built and ready before the run starts, and start at one common time. The runner stops the
-run with an error when the plant makes no progress for ``STALL_S`` (a stopped or stuck plant),
-when a node ends early or fails, or at the scenario's overall deadline; a run interrupted by
+The ``virtual`` transport runs both nodes in this process on python-can's in-process bus (in
+lockstep in this thread, the plant giving the ECU a turn whenever it waits for it; in realtime
+as two threads); ``unix`` and ``socketcan`` start them as child processes (``hil.processes``).
+Both nodes are built and ready before the run starts, and start at one common time. The runner
+stops the run with an error when the plant makes no progress for ``STALL_S`` (a stopped or stuck
+plant), when a node ends early or fails, or at the scenario's overall deadline; a run interrupted by
 Ctrl-C or SIGTERM stops the nodes, waits for their results and the frame log, and says so. In
 every case the partial results are written (``metrics.json`` carries ``error``).
 

@@ -1,6 +1,6 @@
 """Whole HIL scenarios: ECU + plant on a real python-can bus, checked against the issue's
-"Done means". Most run on the virtual transport (one process, two threads); the ones marked
-with the unix transport start real OS processes talking over Unix-domain sockets."""
+"Done means". Most run on the virtual transport (one process; lockstep in one thread); the ones
+marked with the unix transport start real OS processes talking over Unix-domain sockets."""
 
 from __future__ import annotations
 

@@ -136,6 +136,8 @@ def test_bench_prints_one_json_with_every_part_and_its_targets(tmp_path: Path) -
     assert all(v >= 0 for v in parts.values())
     assert b["breakdown"]["unix_us_per_tick"] == pytest.approx(
         1000 / b["lockstep"]["realtime_factor"], rel=0.01)
+    assert b["breakdown"]["virtual_us_per_tick"] == pytest.approx(
+        1000 / b["lockstep_virtual"]["realtime_factor"], rel=0.01)
     assert "realtime_rt_off" in b and "realtime" not in b
     assert b["realtime_rt_off"]["rt_means"] is not None
     assert len(b["machine"]["load_average"]) == 3 and len(b["machine"]["load_average_after"]) == 3
