@@ -1,11 +1,12 @@
 """``hil run``: validate a scenario, start the plant and the ECU together, watch them, collect
 the results, and report every failure as one.
 
-The ``virtual`` transport runs both nodes in this process (two threads on python-can's in-process
-bus); ``unix`` and ``socketcan`` start them as child processes (``hil.processes``). Both nodes
-are built and ready before the run starts, and start at one common time. The runner stops the
-run with an error when the plant makes no progress for ``STALL_S`` (a stopped or stuck plant),
-when a node ends early or fails, or at the scenario's overall deadline; a run interrupted by
+The ``virtual`` transport runs both nodes in this process on python-can's in-process bus (in
+lockstep in this thread, the plant giving the ECU a turn whenever it waits for it; in realtime
+as two threads); ``unix`` and ``socketcan`` start them as child processes (``hil.processes``).
+Both nodes are built and ready before the run starts, and start at one common time. The runner
+stops the run with an error when the plant makes no progress for ``STALL_S`` (a stopped or stuck
+plant), when a node ends early or fails, or at the scenario's overall deadline; a run interrupted by
 Ctrl-C or SIGTERM stops the nodes, waits for their results and the frame log, and says so. In
 every case the partial results are written (``metrics.json`` carries ``error``).
 
@@ -32,11 +33,13 @@ from pathlib import Path
 import can
 
 from canlayer.transport import TransportError
+from canlayer.transport.virtual import VirtualBus
 from hil.config import RunConfig, RunError, n_ticks, validate
 from hil.nodes import (
     ECU_REPORT,
     PLANT_REPORT,
     TRACE_PARTS,
+    EcuSession,
     progress_printer,
     run_ecu_node,
     run_plant_node,
@@ -144,8 +147,12 @@ def _report_error(path: Path) -> str | None:
 
 def _run_threads(cfg: RunConfig, setpoints: Sequence[float],
                  stop: threading.Event) -> str | None:
-    ecu_bus = can.Bus(interface="virtual", channel=cfg.channel, receive_own_messages=False)
-    plant_bus = can.Bus(interface="virtual", channel=cfg.channel, receive_own_messages=False)
+    # python-can's virtual bus (the same channel registry: a can.Bus(interface="virtual") of
+    # this process on the channel joins it), with a cheaper copy per frame
+    ecu_bus = VirtualBus(channel=cfg.channel, receive_own_messages=False)
+    plant_bus = VirtualBus(channel=cfg.channel, receive_own_messages=False)
+    if cfg.lockstep:
+        return _run_one_thread(cfg, setpoints, stop, ecu_bus, plant_bus)
     ecu_stop = threading.Event()
     errors: list[BaseException] = []
     ready = threading.Barrier(2)
@@ -179,6 +186,28 @@ def _run_threads(cfg: RunConfig, setpoints: Sequence[float],
         plant_bus.shutdown()
     if errors:
         raise errors[0]
+    return None
+
+
+def _run_one_thread(cfg: RunConfig, setpoints: Sequence[float], stop: threading.Event,
+                    ecu_bus: can.BusABC, plant_bus: can.BusABC) -> str | None:
+    """A virtual lockstep run: both nodes in this thread. The protocol strictly alternates, so
+    the plant gives the ECU a turn whenever it waits for the ECU's frames (``run_plant``'s
+    ``peer``); no thread switch and no wake-up per tick. Each node keeps its own bus: the
+    frames still go through python-can's virtual channel, where other members may join."""
+    ecu_stop = threading.Event()
+    try:
+        session = EcuSession(cfg)
+        lk = session.lockstep(ecu_bus, ecu_stop)
+        try:
+            run_plant_node(cfg, plant_bus, stop, lambda: (lk.begin(), time.monotonic_ns())[1],
+                           setpoints, progress=progress_printer(), peer=lk.turn)
+        finally:
+            ecu_stop.set()
+            session.finish(lk.end(), ecu_stop)
+    finally:
+        ecu_bus.shutdown()
+        plant_bus.shutdown()
     return None
 
 
