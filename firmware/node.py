@@ -33,10 +33,10 @@ from canlayer import checked
 from canlayer.com import AttrBinding, ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError, MessageSpec, SyncTick
 from canlayer.e2e import E2E_OK, E2ERxState, e2e_check
+from canlayer.params import ParamSet
 from canlayer.rxaudit import ConflictLog
 from canlayer.timebase import TICK_US
 from firmware.common.executive import Executive
-from firmware.common.params import ParamSet
 from firmware.common.signals import FwSignal
 from firmware.common.states import STATE_NAMES
 

@@ -5,7 +5,7 @@
 
 A file may hold any subset of the parameters; the others keep their defaults. Precedence, low to
 high: defaults, the file, a target option given on the command line (``--compensation``), ``--set``.
-Values are TOML's own types, checked against the declaration (``firmware.common.params``): a
+Values are TOML's own types, checked against the declaration (``canlayer.params``): a
 real parameter takes a TOML float or integer, an integer one an integer, a flag ``true`` /
 ``false``, an enum its label as a string. Anything else (an unknown key, a string for a number,
 a table, a value out of range) is refused with one line naming the file and the key.
@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from firmware.common.params import CalibrationError, Param, ParamSet
+from canlayer.params import CalibrationError, Param, ParamSet
 
 # TOML types a parameter kind accepts (bool is an int in Python: checked first)
 _ACCEPTS = {"real": (int, float), "int": (int,), "bool": (bool,), "enum": (str,)}

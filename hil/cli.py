@@ -234,7 +234,7 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
                if getattr(args, o.name) is not None}
     cal = {}
     if args.cal is not None:
-        from firmware.common.params import CalibrationError
+        from canlayer.params import CalibrationError
         from hil.calfile import read_calibration
 
         try:

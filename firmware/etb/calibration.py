@@ -1,6 +1,6 @@
 """ETB calibration: every tunable parameter declared once, and the build into integer records.
 
-Every parameter is declared with ``firmware.common.params`` (kind, default, range or
+Every parameter is declared with ``canlayer.params`` (kind, default, range or
 choices, group, meaning); ``hil params`` and ``hil run --set NAME=VALUE`` both come from
 ``PARAMS``, which also holds the cross-parameter rules (TPS band and calibration points,
 Fc <= Fs). ``build_calibration`` turns physical values into the frozen integer records the
@@ -28,16 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from canlayer.intwidth import I16, I32, RecordError, check_record
-from canlayer.timebase import TICK_HZ, TICK_S
-from firmware.common.blocks.feedforward import InertiaFfParams
-from firmware.common.blocks.filters import ALPHA_EXACT_MIN_Q15
-from firmware.common.blocks.friction import FRICTION_MODES, FrictionParams
-from firmware.common.blocks.pid import PidParams
-from firmware.common.blocks.rls import RlsParams
-from firmware.common.blocks.shaper import ShaperParams
-from firmware.common.blocks.svf import SvfParams
-from firmware.common.blocks.velocity import VelocityParams
-from firmware.common.params import (
+from canlayer.params import (
     CalibrationError,
     Param,
     ParamSet,
@@ -51,6 +42,15 @@ from firmware.common.params import (
     real,
     within,
 )
+from canlayer.timebase import TICK_HZ, TICK_S
+from firmware.common.blocks.feedforward import InertiaFfParams
+from firmware.common.blocks.filters import ALPHA_EXACT_MIN_Q15
+from firmware.common.blocks.friction import FRICTION_MODES, FrictionParams
+from firmware.common.blocks.pid import PidParams
+from firmware.common.blocks.rls import RlsParams
+from firmware.common.blocks.shaper import ShaperParams
+from firmware.common.blocks.svf import SvfParams
+from firmware.common.blocks.velocity import VelocityParams
 from firmware.etb.adapt import FrictionAdaptParams
 from firmware.etb.blocks import CurrentPiParams, DualSensorParams, SpringFfParams
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from canlayer.com import ComRx
+from canlayer.params import ParamSet, integer
 from firmware.common.dtc import DtcMemory
-from firmware.common.params import ParamSet, integer
 from firmware.common.signals import FwSignal
 from firmware.common.states import STATE_INIT, STATE_LIMP, STATE_RUN
 

@@ -16,12 +16,12 @@ from hypothesis import strategies as st
 
 from canlayer import checked
 from canlayer.intwidth import WIDTH_RANGES
+from canlayer.params import CalibrationError
 from firmware.common.blocks.feedforward import inertia_ff
 from firmware.common.blocks.friction import friction_comp, plate_velocity_step
 from firmware.common.blocks.pid import PidState, pid_step
 from firmware.common.blocks.shaper import ShaperState, shaper_reset, shaper_step
 from firmware.common.blocks.velocity import VelocityState, velocity_step
-from firmware.common.params import CalibrationError
 from firmware.common.states import STATE_INIT, STATE_LIMP, STATE_RUN
 from firmware.etb.blocks import (
     CurrentPiState,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from firmware.common.params import CalibrationError
+from canlayer.params import CalibrationError
 from hil.calfile import read_calibration, to_toml
 from hil.targets import get_target
 from tests.clihelp import env, error_lines, hil

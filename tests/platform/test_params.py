@@ -1,4 +1,4 @@
-"""Typed, grouped parameters (firmware/common/params.py) and the ETB calibration declared on them.
+"""Typed, grouped parameters (canlayer/params.py) and the ETB calibration declared on them.
 
 Every accept/refuse rule is a table row; every refusal must be exactly one line that starts with
 the parameter's name (and, for a cross-parameter rule, names both parameters and their values).
@@ -17,14 +17,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from test_cli import _env, hil
 
-from firmware.common.blocks.feedforward import InertiaFfParams
-from firmware.common.blocks.friction import FrictionParams
-from firmware.common.blocks.pid import PidParams
-from firmware.common.blocks.rls import RlsParams
-from firmware.common.blocks.shaper import ShaperParams
-from firmware.common.blocks.svf import SvfParams
-from firmware.common.blocks.velocity import VelocityParams
-from firmware.common.params import (
+from canlayer.params import (
     KINDS,
     CalibrationError,
     Param,
@@ -40,6 +33,13 @@ from firmware.common.params import (
     real,
     within,
 )
+from firmware.common.blocks.feedforward import InertiaFfParams
+from firmware.common.blocks.friction import FrictionParams
+from firmware.common.blocks.pid import PidParams
+from firmware.common.blocks.rls import RlsParams
+from firmware.common.blocks.shaper import ShaperParams
+from firmware.common.blocks.svf import SvfParams
+from firmware.common.blocks.velocity import VelocityParams
 from firmware.etb import calibration
 from firmware.etb.adapt import FrictionAdaptParams
 from firmware.etb.blocks import CurrentPiParams, DualSensorParams, SpringFfParams

@@ -1,8 +1,11 @@
-"""Typed, grouped parameter declarations for an ECU target's calibration (target-independent).
+"""Typed, grouped parameter declarations (target-independent): an ECU target's calibration and
+a plant's physical parameters are both declared with it.
 
 Each target declares its tunable parameters once, in the style of PX4's parameter files: a name,
 a kind, a default, a group and a documentation string (which may hold the formula and the
-source of the default). ``ParamSet`` checks user overrides against those declarations and the
+source of the default). It lives in the shared layer because both sides use it: the firmware
+(``firmware/<t>/calibration.py``) and the plant emulator (``plant_emulator/<t>/params.py``)
+import only ``canlayer``. ``ParamSet`` checks user overrides against those declarations and the
 cross-parameter ``Rule``\\ s, and renders the list for a command line (``format_table``) or as
 JSON (``to_dict``).
 
