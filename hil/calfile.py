@@ -1,7 +1,10 @@
-"""Calibration files: a TOML file whose keys are the names ``hil params`` lists.
+"""Calibration files and plant files: TOML files whose keys are the names ``hil params`` (the
+ECU's calibration) or ``hil plant-params`` (the plant's physical parameters) lists.
 
     hil params etb --toml > my.toml          # the full default calibration, units in comments
     hil run etb --cal my.toml --set pos_kp=2  # run with it; --set still overrides single values
+    hil plant-params etb --toml > body.toml  # the full default plant, units in comments
+    hil run etb --plant body.toml            # run another throttle body
 
 A file may hold any subset of the parameters; the others keep their defaults. Precedence, low to
 high: defaults, the file, a target option given on the command line (``--compensation``), ``--set``.
@@ -11,7 +14,8 @@ real parameter takes a TOML float or integer, an integer one an integer, a flag 
 a table, a value out of range) is refused with one line naming the file and the key.
 
 This is the one format a calibration travels in: the identification commands and the flash
-images of later issues read and write it.
+images of later issues read and write it. A plant file is the same format over the plant's
+declaration (``what="plant"``; the file's values are resolved with the plant's own rules).
 """
 
 from __future__ import annotations
@@ -41,12 +45,23 @@ def toml_value(p: Param, value: Any) -> str:
     return repr(float(value))  # exact round trip; 1e-05 and 2.5e+16 are TOML floats too
 
 
-def to_toml(params: ParamSet, target: str, values: Mapping[str, Any] | None = None) -> str:
-    """The whole calibration of ``target`` (``values``, default: the defaults) as commented
-    TOML, grouped as ``hil params`` lists it."""
+#: what a file holds -> (its first comment line, the command that lists its keys)
+KINDS = {
+    "calibration": ("Calibration of the {target} ECU: `hil run {target} --cal FILE`.",
+                    "hil params"),
+    "plant": ("Plant parameters of the {target} target: `hil run {target} --plant FILE`.",
+              "hil plant-params"),
+}
+
+
+def to_toml(params: ParamSet, target: str, values: Mapping[str, Any] | None = None,
+            what: str = "calibration") -> str:
+    """The whole calibration (``what="plant"``: plant file) of ``target`` (``values``,
+    default: the defaults) as commented TOML, grouped as ``hil params`` lists it."""
     vals = params.defaults() if values is None else dict(values)
-    out = [f"# Calibration of the {target} ECU: `hil run {target} --cal FILE`.",
-           "# Keys are the names `hil params` lists; each comment gives the unit, the range",
+    title, lister = KINDS[what]
+    out = ["# " + title.format(target=target),
+           f"# Keys are the names `{lister}` lists; each comment gives the unit, the range",
            "# and the meaning. A file may hold any subset; the others keep their defaults.", ""]
     for group in params.groups():
         out.append(f"# ---- {group}")
@@ -61,13 +76,14 @@ def to_toml(params: ParamSet, target: str, values: Mapping[str, Any] | None = No
     return "\n".join(out)
 
 
-def read_calibration(path: Path, params: ParamSet) -> dict[str, Any]:
+def read_calibration(path: Path, params: ParamSet, what: str = "calibration") -> dict[str, Any]:
     """The file's values, checked one by one (``CalibrationError``: one line naming the file
-    and the key); the caller merges them under ``--set`` and resolves the rules."""
+    and the key); the caller merges them under ``--set`` and resolves the rules. ``what``
+    names the kind of file in the messages (``"plant"``: a plant file)."""
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise CalibrationError(f"{path}: no such calibration file") from None
+        raise CalibrationError(f"{path}: no such {what} file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise CalibrationError(f"{path}: cannot read it: {exc}") from None
     try:

@@ -1,5 +1,5 @@
 """``hil``: the bench's command line (``hil run``, ``hil bench``, ``hil bound``, ``hil busload``,
-``hil params``).
+``hil params``, ``hil plant-params``).
 
 User errors print one ``error: ...`` line and exit with status 2, never a traceback.
 """
@@ -54,6 +54,10 @@ def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
         tp.add_argument("--cal", metavar="FILE.toml",
                         help=f"calibration file (`hil params {name} --toml` writes one); "
                              "--set overrides its values")
+        if t.plant.params is not None:
+            tp.add_argument("--plant", metavar="FILE.toml",
+                            help=f"plant parameter file (`hil plant-params {name} --toml` "
+                                 "writes one): run another plant")
         tp.add_argument("--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
                         help=f"calibration override (see `hil params {name}`)")
         kinds = ", ".join(f"{k}:{v}@T" if v else f"{k}@T" for k, v in t.fault_kinds.items())
@@ -145,6 +149,13 @@ def _main(argv: list[str] | None) -> int:
     pp.add_argument("--json", action="store_true",
                     help="print them as a JSON list (name, kind, default, unit, lo, hi, "
                          "choices, group, doc)")
+    ppl = sub.add_parser("plant-params", help="list a target's plant parameters, by group")
+    ppl.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
+    ppl.add_argument("--toml", action="store_true",
+                     help="print the full default plant as a TOML file (for hil run --plant)")
+    ppl.add_argument("--json", action="store_true",
+                     help="print them as a JSON list (name, kind, default, unit, lo, hi, "
+                          "choices, group, doc)")
     args = parser.parse_args(argv)
     try:
         return _dispatch(args, targets)
@@ -208,14 +219,20 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
             print(f"{'lockstep' if lockstep else 'realtime'}: {r['total_pct']:.2f} % "
                   "worst case at 1 Mbit/s")
         return 0
-    if args.cmd == "params":
+    if args.cmd in ("params", "plant-params"):
         import shutil
 
-        params = targets[args.target].ecu.params
+        from hil.config import RunError
+
+        what = "calibration" if args.cmd == "params" else "plant"
+        t = targets[args.target]
+        params = t.ecu.params if what == "calibration" else t.plant.params
+        if params is None:
+            raise RunError(f"target {args.target} declares no plant parameters")
         if args.toml:
             from hil.calfile import to_toml
 
-            sys.stdout.write(to_toml(params, args.target))
+            sys.stdout.write(to_toml(params, args.target, what=what))
         elif args.json:
             print(json.dumps(params.to_dict(), indent=2))
         else:
@@ -232,20 +249,31 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
 
     options = {o.name: getattr(args, o.name) for o in target.options
                if getattr(args, o.name) is not None}
+    from canlayer.params import CalibrationError
+    from hil.calfile import read_calibration
+
     cal = {}
     if args.cal is not None:
-        from canlayer.params import CalibrationError
-        from hil.calfile import read_calibration
-
         try:
             cal = read_calibration(Path(args.cal), target.ecu.params)
         except CalibrationError as exc:
             raise RunError(f"--cal {exc}") from None
+    plant = {}
+    plant_file = getattr(args, "plant", None)  # only targets whose plant declares parameters
+    if plant_file is not None:
+        try:
+            plant = read_calibration(Path(plant_file), target.plant.params, what="plant")
+        except CalibrationError as exc:
+            raise RunError(f"--plant {exc}") from None
+        try:
+            target.plant.resolve_plant(plant)  # the cross rules, here with the file named
+        except CalibrationError as exc:
+            raise RunError(f"--plant {plant_file}: {exc}") from None
     cfg = RunConfig(
         target=target.name, profile=args.profile, profile_csv=args.profile_csv,
         duration_s=args.duration, mode=args.mode, transport=args.transport,
         channel=args.channel, seed=args.seed, options=options, sets=parse_sets(args.sets),
-        cal=cal, cal_file=args.cal,
+        cal=cal, cal_file=args.cal, plant=plant, plant_file=plant_file,
         faults=args.faults, out=args.out, plot=not args.no_plot, share_bus=args.share_bus,
         rt=args.rt,
     )

@@ -1,7 +1,8 @@
 """A run's configuration (``run_config.json``) and its validation before any process starts.
 
 Everything a user can get wrong (target, profile, CSV, DBC, transport, ``--set``, ``--fault``,
-target options) is checked by :func:`validate` and reported as one :class:`RunError` line.
+target options, the calibration and plant files' values) is checked by :func:`validate` and
+reported as one :class:`RunError` line.
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ class RunConfig:
     sets: dict[str, Any] = field(default_factory=dict)
     cal: dict[str, Any] = field(default_factory=dict)  # a calibration file's values (--cal)
     cal_file: str | None = None  # where they came from
+    plant: dict[str, Any] = field(default_factory=dict)  # a plant file's values (--plant)
+    plant_file: str | None = None  # where they came from
     faults: list[str] = field(default_factory=list)
     out: str = "out/run"
     interface: str = ""  # resolved python-can interface
@@ -84,6 +87,11 @@ class RunConfig:
                 ov.setdefault(opt.param, opt.default)
         ov.update(self.sets)
         return ov
+
+    def plant_values(self, target: Target | None = None) -> dict[str, Any] | None:
+        """The plant's resolved parameter values (the defaults under the plant file's);
+        None for a target whose plant declares none."""
+        return (target or self.get_target()).plant.resolve_plant(self.plant)
 
     def parsed_faults(self, target: Target | None = None) -> list[Fault]:
         kinds = (target or self.get_target()).fault_kinds
@@ -180,7 +188,7 @@ def _dry_build(cfg: RunConfig, target: Target, spec: BusSpec, setpoints: Sequenc
 
     try:
         make_ecu(target.ecu, spec, cfg.calibration_overrides(target))
-        bench = target.plant.make_bench(spec, setpoints, cfg.seed)
+        bench = target.plant.build_bench(spec, setpoints, cfg.seed, cfg.plant)
         PlantNode(target.plant, spec, bench, setpoints, list(faults), cfg.lockstep)
     except KeyError as exc:
         raise RunError(f"the DBC files ({', '.join(p.name for p in spec.paths)}) have no "

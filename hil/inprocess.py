@@ -20,11 +20,14 @@ from plant_emulator.node import PlantNode
 
 def build(target: Target, profile: str, duration_s: float, seed: int = 0,
           overrides: Mapping[str, Any] | None = None,
-          faults: list[Fault] | None = None) -> tuple[EcuNode, PlantNode]:
+          faults: list[Fault] | None = None,
+          plant: Mapping[str, Any] | None = None) -> tuple[EcuNode, PlantNode]:
+    """The two nodes of a lockstep run; ``overrides`` the calibration's, ``plant`` the plant's
+    parameters (a plant file's values: ``PlantDefinition.resolve_plant``)."""
     spec = target.bus_spec()
     setpoints = target.make_profile(profile, duration_s, seed)
     ecu = make_ecu(target.ecu, spec, overrides)
-    bench = target.plant.make_bench(spec, setpoints, seed)
+    bench = target.plant.build_bench(spec, setpoints, seed, plant)
     return ecu, PlantNode(target.plant, spec, bench, setpoints, faults or [], lockstep=True)
 
 

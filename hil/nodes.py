@@ -140,7 +140,7 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
     spec = target.bus_spec()
     rundir = Path(cfg.out)
     faults = cfg.parsed_faults(target)
-    bench = target.plant.make_bench(spec, setpoints, cfg.seed)
+    bench = target.plant.build_bench(spec, setpoints, cfg.seed, cfg.plant)
     node = PlantNode(target.plant, spec, bench, setpoints, faults, cfg.lockstep,
                      trace_dir=rundir / TRACE_PARTS)
     log = FrameLog(rundir / "frames.log", cfg.channel or "hil0", cfg.lockstep,

@@ -178,6 +178,9 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "transport": cfg.interface,
         "channel": cfg.channel,
         "seed": cfg.seed,
+        "cal_file": cfg.cal_file,
+        "plant_file": cfg.plant_file,
+        "plant_params": cfg.plant_values(target),
         **target.option_values(values),
     }
 

@@ -32,6 +32,7 @@ import numpy as np
 from canlayer.com import ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError, SyncTick
 from canlayer.e2e import COUNTER_MASK
+from canlayer.params import CalibrationError, ParamSet, Value
 from canlayer.rxaudit import ConflictLog
 from plant_emulator.faults import Fault, FaultPlan
 from plant_emulator.trace import TraceWriter
@@ -55,7 +56,10 @@ class Bench(Protocol):
 
 @dataclass(frozen=True)
 class PlantDefinition:
-    """Plant side of a target. ``make_bench(spec, setpoints, seed)`` builds its bench."""
+    """Plant side of a target. ``make_bench(spec, setpoints, seed)`` builds its bench; a plant
+    that declares its physical parameters (``params``, a ``canlayer.params.ParamSet``: ``hil
+    plant-params``, ``hil run --plant FILE``) gets them resolved, as
+    ``make_bench(spec, setpoints, seed, plant=values)``. Build it with :meth:`build_bench`."""
 
     target: str
     nodes: tuple[str, ...]
@@ -64,6 +68,26 @@ class PlantDefinition:
     fault_kinds: Mapping[str, str | None]
     fault_message: str
     status_state: tuple[str, str]
+    params: ParamSet | None = None
+
+    def resolve_plant(self, overrides: Mapping[str, object] | None = None
+                      ) -> dict[str, Value] | None:
+        """The plant's parameter values: the defaults with ``overrides`` (a plant file's
+        values) checked and applied; None for a plant without declared parameters.
+        ``CalibrationError`` (one line naming the key) for a bad name, value or combination."""
+        if self.params is None:
+            if overrides:
+                raise CalibrationError(f"target {self.target} declares no plant parameters")
+            return None
+        return self.params.resolve(overrides)
+
+    def build_bench(self, spec: BusSpec, setpoints: Sequence[float], seed: int,
+                    plant: Mapping[str, object] | None = None) -> Bench:
+        """The bench, with the plant's parameters resolved from the overrides ``plant``."""
+        values = self.resolve_plant(plant)
+        if values is None:
+            return self.make_bench(spec, setpoints, seed)
+        return self.make_bench(spec, setpoints, seed, plant=values)
 
 
 def _corrupt_position(spec: BusSpec, message: str) -> tuple[int, int]:

@@ -8,6 +8,7 @@ frames of ``dbc/etb.dbc`` (``bench.py``) and the time-optimal step bound (``time
 from __future__ import annotations
 
 from plant_emulator.etb.bench import EtbBench
+from plant_emulator.etb.params import PLANT_PARAMS
 from plant_emulator.node import PlantDefinition
 
 PLANT = PlantDefinition(
@@ -18,4 +19,5 @@ PLANT = PlantDefinition(
     fault_kinds={"tps2-offset": "PCT"},
     fault_message="ETB_SENSORS",
     status_state=("ETB_STATUS", "EcuState"),
+    params=PLANT_PARAMS,
 )

@@ -11,13 +11,13 @@ switches the bridge off.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from canlayer.dbc import BusSpec
 from plant_emulator.etb.model import EtbPlant, tps_counts_to_pct
-from plant_emulator.etb.params import DEFAULT_ETB, EtbParams
+from plant_emulator.etb.params import etb_params
 from plant_emulator.faults import Fault
 from plant_emulator.quantize import round_half_up
 
@@ -38,8 +38,9 @@ class EtbBench:
     trace_columns = TRACE_COLUMNS
 
     def __init__(self, spec: BusSpec, setpoints_pct: Sequence[float], seed: int,
-                 params: EtbParams = DEFAULT_ETB) -> None:
-        self.plant = EtbPlant(params, seed=seed)
+                 plant: Mapping[str, float | int] | None = None) -> None:
+        """``plant``: resolved values of ``PLANT_PARAMS`` (None: the defaults)."""
+        self.plant = EtbPlant(etb_params(plant), seed=seed)
         self.setpoints = setpoints_pct  # per-tick, % (chunked: len() and [k])
         lay = {name: spec[name].layout for name in
                ("THROTTLE_DEMAND", "ETB_SENSORS", "PLANT_AUX", "ETB_ACTUATION", "ETB_STATUS",
