@@ -16,7 +16,12 @@ target's ``fault_message``, ``ETB_SENSORS`` for the throttle):
 * ``ecu-hang@T``          the ECU's firmware task never returns from tick T (a stuck loop): the
   ECU's task watchdog must catch it
 
-A target adds its own kinds (the throttle: ``tps2-offset:PCT@T``), applied by its bench.
+A target adds its own kinds, applied by its bench (the throttle's, ``plant_emulator/etb/bench.py``:
+``tps2-offset:PCT@T``, and the wear faults ``friction-scale:F@T``, ``preload-scale:F@T``,
+``friction-drift:F/S@T``). Value forms a target may use besides ``MS``/``N`` (whole numbers
+>= 1) and plain numbers (``PCT``): ``F``, a factor in ``(0, FACTOR_MAX]``, and ``F/S``, a factor
+and a period in seconds > 0 (``F`` alone means S = 1), kept in ``Fault.value`` and
+``Fault.period_s``.
 """
 
 from __future__ import annotations
@@ -41,6 +46,8 @@ ECU_SIDE_FAULTS = ("ecu-stop", "ecu-hang")
 FRAME_FAULTS = ("sensor-drop", "crc-corrupt", "counter-repeat", "counter-repeat-every",
                 "plant-stop")  # the ones that change the plant's frames (a target's act on physics)
 WHOLE_NUMBER_UNITS = ("N", "MS")
+FACTOR_UNITS = ("F", "F/S")  # a factor F > 0; "F/S": and a period S > 0 s (default 1)
+FACTOR_MAX = 1000.0  # a larger factor is no wear any more (and overflows a drift)
 
 _SPEC = re.compile(r"^(?P<kind>[a-z0-9-]+)(?::(?P<value>[^@]+))?@(?P<at>.+)$")
 
@@ -54,6 +61,7 @@ class Fault:
     kind: str
     value: float | None
     at_ms: int
+    period_s: float | None = None  # the S of an ``F/S`` value (None for other forms)
 
     @property
     def at_tick(self) -> int:
@@ -91,15 +99,30 @@ def parse_fault(spec: str, kinds: Mapping[str, str | None] = GENERIC_FAULTS) -> 
     else:
         if value_s is None:
             raise FaultError(f"fault {kind!r} needs a value: use {kind}:{unit}@T")
-        try:
-            value = float(value_s)
-        except ValueError:
-            raise FaultError(f"bad value {value_s!r} in --fault {spec!r}") from None
-        if not math.isfinite(value):
-            raise FaultError(f"bad value {value_s!r} in --fault {spec!r}")
+        factor_s, slash, period_text = (value_s.partition("/") if unit == "F/S"
+                                        else (value_s, "", ""))
+        value = _number(factor_s, spec)
         if unit in WHOLE_NUMBER_UNITS and (value < 1 or value != int(value)):
             raise FaultError(f"{kind} needs a whole number >= 1, got {value_s!r}")
+        if unit in FACTOR_UNITS and not 0 < value <= FACTOR_MAX:
+            raise FaultError(f"{kind} needs a factor F > 0 and at most {FACTOR_MAX:g}, "
+                             f"got {factor_s!r}")
+        if unit == "F/S":
+            period = _number(period_text, spec) if slash else 1.0
+            if period <= 0:
+                raise FaultError(f"{kind} needs a period S > 0 seconds, got {period_text!r}")
+            return Fault(kind, value, int(round(at * 1000)), period)
     return Fault(kind, value, int(round(at * 1000)))
+
+
+def _number(text: str, spec: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise FaultError(f"bad value {text!r} in --fault {spec!r}") from None
+    if not math.isfinite(value):
+        raise FaultError(f"bad value {text!r} in --fault {spec!r}")
+    return value
 
 
 def ecu_stop_tick(faults: Iterable[Fault], kind: str = "ecu-stop") -> int | None:

@@ -7,7 +7,7 @@ frames of ``dbc/etb.dbc`` (``bench.py``) and the time-optimal step bound (``time
 
 from __future__ import annotations
 
-from plant_emulator.etb.bench import EtbBench
+from plant_emulator.etb.bench import FAULT_KINDS, EtbBench
 from plant_emulator.etb.params import PLANT_PARAMS
 from plant_emulator.node import PlantDefinition
 
@@ -16,7 +16,7 @@ PLANT = PlantDefinition(
     nodes=("ETB_PLANT", "VEHICLE"),
     dbc_files=("etb.dbc",),
     make_bench=EtbBench,
-    fault_kinds={"tps2-offset": "PCT"},
+    fault_kinds=FAULT_KINDS,
     fault_message="ETB_SENSORS",
     status_state=("ETB_STATUS", "EcuState"),
     params=PLANT_PARAMS,

@@ -7,18 +7,36 @@ rounded half up and clamped to 0..100 %), ``ETB_SENSORS`` and ``PLANT_AUX`` (bat
 ECU's status values for the trace; ``integrate`` records trace row ``k`` (state at ``t = k`` and
 the command applied over ``[k, k+1]``) and steps the plant one tick. A command that timed out
 switches the bridge off.
+
+The throttle's own faults (``T`` in seconds; ``apply_fault`` at tick T):
+
+* ``tps2-offset:PCT@T``   TPS2 reports the position + PCT % from T on
+* ``friction-scale:F@T``  wear: Coulomb and static friction times F from T on (a later one
+  replaces the factor; the nominal plant's values, not the worn ones, are multiplied)
+* ``preload-scale:F@T``   the spring preload times F from T on (likewise)
+* ``friction-drift:F/S@T``  wear that goes on: from T on, Coulomb and static friction times
+  ``F**((t - T)/S)``, a factor F every S seconds (``friction-drift:F@T``: S = 1; a factor
+  F < 1 is friction that falls, e.g. running in), on top of ``friction-scale``; it stops
+  growing at ``FACTOR_MAX`` (1000) times
+* F is a factor in (0, 1000], S seconds > 0 (``plant_emulator.faults``)
+
+The trace's ``fc_true_a``, ``fs_true_a`` and ``preload_true_a`` are the plant's true Coulomb
+friction, static friction and preload at tick ``k`` (wear included) in the ECU's current units,
+A = torque / Km: what an online estimator in the ECU should converge to.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from canlayer.dbc import BusSpec
+from canlayer.timebase import TICK_US
 from plant_emulator.etb.model import EtbPlant, tps_counts_to_pct
 from plant_emulator.etb.params import etb_params
-from plant_emulator.faults import Fault
+from plant_emulator.faults import FACTOR_MAX, Fault
 from plant_emulator.quantize import round_half_up
 
 DEMAND_MAX_Q8 = 100 << 8  # DemandPct is 0..100 % in the DBC
@@ -29,9 +47,12 @@ Q15 = 32768.0
 TRACE_COLUMNS = (
     "setpoint_pct", "pos_pct", "vel_pct_s", "tps1_raw", "tps2_raw", "tps1_pct", "tps2_pct",
     "i_motor_a", "i_meas_a", "duty", "hbridge", "ecu_ref_pct", "i_ff_a", "i_fric_a", "stuck",
-    "fc_est_a", "ic_est_a", "trace_p", "fc_true_a", "preload_true_a",
+    "fc_est_a", "ic_est_a", "trace_p", "fc_true_a", "fs_true_a", "preload_true_a",
 )
 Q14 = 16384.0
+FAULT_KINDS = {"tps2-offset": "PCT", "friction-scale": "F", "preload-scale": "F",
+               "friction-drift": "F/S"}
+_LOG_FACTOR_MAX = math.log(FACTOR_MAX)
 
 
 class EtbBench:
@@ -65,11 +86,30 @@ class EtbBench:
         self.ecu_ref_q8 = 0
         self.i_ff_q10 = 0
         self.i_fric_q10 = 0
+        self.friction_step = 1.0  # friction-scale's factor
+        self._drift: tuple[float, float, int] | None = None  # friction-drift: (ln F, S ticks, T)
 
     # ------------------------------------------------------------------ bus side
     def apply_fault(self, fault: Fault, k: int) -> None:
         if fault.kind == "tps2-offset":
             self.plant.tps2_offset_pct = float(fault.value or 0.0)
+        elif fault.kind == "friction-scale":
+            self.friction_step = float(fault.value or 1.0)
+            self.plant.friction_scale = self.friction_step * self._drift_factor(k)
+        elif fault.kind == "preload-scale":
+            self.plant.preload_scale = float(fault.value or 1.0)
+        elif fault.kind == "friction-drift":
+            period_ticks = float(fault.period_s or 1.0) * 1e6 / TICK_US
+            self._drift = (math.log(float(fault.value or 1.0)), period_ticks, k)
+
+    def _drift_factor(self, k: int) -> float:
+        """``F**((k - T)/S)`` of ``friction-drift`` at tick ``k`` (1 without one), at most
+        ``FACTOR_MAX``."""
+        if self._drift is None:
+            return 1.0
+        log_f, period_ticks, k0 = self._drift
+        x = log_f * ((k - k0) / period_ticks)
+        return FACTOR_MAX if x >= _LOG_FACTOR_MAX else math.exp(x)
 
     def begin_tick(self, k: int) -> None:
         self._k = k
@@ -108,6 +148,8 @@ class EtbBench:
         duty = self.duty_q15 / Q15
         en = bool(self.enable)
         p = self.plant
+        if self._drift is not None:
+            p.friction_scale = self.friction_step * self._drift_factor(k)
         tps1, tps2, i_q10 = self._sensors
         tr["setpoint_pct"][i] = self.setpoints[k]
         tr["pos_pct"][i] = p.pos_pct
@@ -128,6 +170,8 @@ class EtbBench:
         tr["fc_est_a"][i] = fc / Q10
         tr["ic_est_a"][i] = ic / Q10
         tr["trace_p"][i] = tp / Q14
-        tr["fc_true_a"][i] = p.params.coulomb / p.params.km
-        tr["preload_true_a"][i] = p.params.spring_preload / p.params.km
+        km = p.params.km
+        tr["fc_true_a"][i] = p.coulomb_now / km
+        tr["fs_true_a"][i] = p.static_now / km
+        tr["preload_true_a"][i] = p.preload_now / km
         p.step_tick(duty, en)

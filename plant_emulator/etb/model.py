@@ -35,6 +35,12 @@ sits exactly at limp-home. A plate that would cross limp-home within a substep i
 limp-home (keeping its speed), so the notch then acts on it like a dry-friction step of T_pre and
 it can never chatter across limp-home. Position is updated semi-implicitly (th += h w_new); the
 hard stops at 0 and 100 % are inelastic (th clamped, speed into the stop zeroed).
+
+Wear: ``friction_scale`` multiplies Tc and Ts, ``preload_scale`` T_pre (both 1.0 unless a fault
+sets them; the bench's ``friction-scale``, ``friction-drift`` and ``preload-scale``). They are
+read once per ``step_substeps`` call, so a scale that changes every tick costs four
+multiplications per tick, and ``SubstepConstants`` stays the nominal plant; a scale of 1.0 is
+exact in floating point, so an unworn run is bit for bit what it was before wear existed.
 """
 
 from __future__ import annotations
@@ -51,7 +57,9 @@ _NOISE_BLOCK = 4096
 
 
 class SubstepConstants(NamedTuple):
-    """What one substep of ``EtbPlant.step_substeps`` needs, computed once from the params."""
+    """What one substep of ``EtbPlant.step_substeps`` needs, computed once from the params
+    (the nominal plant: the friction and preload fields are scaled per call, see the module
+    docstring)."""
 
     h: float  # substep, s
     decay: float  # e^(-h R/L): current transient decay over a substep
@@ -120,6 +128,8 @@ class EtbPlant:
         self.tick: int = 0
         self.n_substeps_done: int = 0
         self.tps2_offset_pct: float = 0.0
+        self.friction_scale: float = 1.0  # Tc and Ts times this (wear faults)
+        self.preload_scale: float = 1.0  # T_pre times this
         self._rng = np.random.default_rng(seed)
         self._noise: list[float] = []
         self._noise_idx = 0
@@ -165,12 +175,14 @@ class EtbPlant:
         ``bound.time_optimal_step`` calls it with n = 1 to place a switch inside a tick.
         """
         c = self._consts
+        fs, ps = self.friction_scale, self.preload_scale
         # locals: the loop below runs 10 000 times per simulated second
         h, e, g, inv_r, kb, km = c.h, c.decay, c.mean_factor, c.inv_r, c.kb, c.km
-        hj, b, k, tpre, th_lh, th_max = (c.h_over_j, c.viscous, c.spring_k, c.preload,
+        hj, b, k, tpre, th_lh, th_max = (c.h_over_j, c.viscous, c.spring_k, c.preload * ps,
                                          c.th_limp_home, c.th_max)
-        tc, dts, inv_vs, ts, vbat, vfree = (c.coulomb, c.static_minus_coulomb,
-                                            c.inv_stribeck_vel, c.static, c.v_bat, c.v_freewheel)
+        tc, dts, inv_vs, ts, vbat, vfree = (c.coulomb * fs, c.static_minus_coulomb * fs,
+                                            c.inv_stribeck_vel, c.static * fs, c.v_bat,
+                                            c.v_freewheel)
         th = self.pos_rad
         w = self.vel_rad_s
         i = self.i_a
@@ -254,6 +266,21 @@ class EtbPlant:
     def vel_pct_s(self) -> float:
         """Plate speed, % of travel per second."""
         return self.vel_rad_s / self.params.travel_rad * 100.0
+
+    @property
+    def coulomb_now(self) -> float:
+        """Tc as it acts now (wear included), N m."""
+        return self.params.coulomb * self.friction_scale
+
+    @property
+    def static_now(self) -> float:
+        """Ts as it acts now (wear included), N m."""
+        return self.params.static * self.friction_scale
+
+    @property
+    def preload_now(self) -> float:
+        """T_pre as it acts now (wear included), N m."""
+        return self.params.spring_preload * self.preload_scale
 
     @property
     def stuck(self) -> bool:
