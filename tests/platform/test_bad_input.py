@@ -39,6 +39,13 @@ def _csv(text: str) -> dict[str, str]:
     return {"p.csv": text}
 
 
+def _plant(text: str) -> dict[str, str]:
+    return {"plant.toml": text + "\n"}
+
+
+PLANT = ("--plant", "{d}/plant.toml")
+
+
 def _fifo(d: Path) -> None:
     os.mkfifo(d / "p.csv")
 
@@ -151,6 +158,44 @@ CASES = [
     Case("fault-huge-time", _run("--fault", "plant-stop@1e308"), "1e308"),
     Case("fault-after-end", _run("--fault", "plant-stop@5"), "after the run's end"),
     Case("fault-target-kind-no-value", _run("--fault", "tps2-offset@0.1"), "needs a value"),
+    Case("fault-friction-scale-zero", _run("--fault", "friction-scale:0@0.1"), "F > 0"),
+    Case("fault-friction-scale-negative", _run("--fault", "friction-scale:-2@0.1"), "F > 0"),
+    Case("fault-friction-scale-text", _run("--fault", "friction-scale:lots@0.1"), "'lots'"),
+    Case("fault-friction-scale-huge", _run("--fault", "friction-scale:1e6@0.1"), "at most"),
+    Case("fault-friction-scale-no-value", _run("--fault", "friction-scale@0.1"),
+         "needs a value"),
+    Case("fault-friction-scale-period", _run("--fault", "friction-scale:2/1@0.1"), "'2/1'"),
+    Case("fault-preload-scale-zero", _run("--fault", "preload-scale:0@0.1"), "F > 0"),
+    Case("fault-drift-zero-factor", _run("--fault", "friction-drift:0/1@0.1"), "F > 0"),
+    Case("fault-drift-zero-period", _run("--fault", "friction-drift:1.1/0@0.1"), "S > 0"),
+    Case("fault-drift-negative-period", _run("--fault", "friction-drift:1.1/-5@0.1"), "S > 0"),
+    Case("fault-drift-text-period", _run("--fault", "friction-drift:1.1/soon@0.1"), "'soon'"),
+    Case("fault-drift-empty-period", _run("--fault", "friction-drift:1.1/@0.1"), "''"),
+    Case("fault-drift-nan", _run("--fault", "friction-drift:nan@0.1"), "'nan'"),
+    # --- --plant (a plant parameter file)
+    Case("plant-missing-file", _run(*PLANT), "no such plant file"),
+    Case("plant-not-toml", _run(*PLANT), "not a TOML file", files=_plant("coulomb = ")),
+    Case("plant-unknown-key", _run(*PLANT), "coulom is not a known parameter; did you mean "
+         "coulomb", files=_plant("coulom = 0.3")),
+    Case("plant-text-for-number", _run(*PLANT), "coulomb takes a number",
+         files=_plant('coulomb = "0.3"')),
+    Case("plant-bool-for-number", _run(*PLANT), "km takes a number", files=_plant("km = true")),
+    Case("plant-table", _run(*PLANT), "motor is not a known parameter",
+         files=_plant("[motor]\nkm = 0.4")),
+    Case("plant-fraction-for-int", _run(*PLANT), "substeps", files=_plant("substeps = 2.5")),
+    Case("plant-zero-inertia", _run(*PLANT), "plate_inertia=0 out of range",
+         files=_plant("plate_inertia = 0.0")),
+    Case("plant-negative-friction", _run(*PLANT), "coulomb=-0.1 out of range",
+         files=_plant("coulomb = -0.1")),
+    Case("plant-nan", _run(*PLANT), "viscous: nan", files=_plant("viscous = nan")),
+    Case("plant-static-below-coulomb", _run(*PLANT),
+         "plant.toml: static=0.2 must be at least coulomb", files=_plant("static = 0.2")),
+    Case("plant-tps-no-slope", _run(*PLANT), "tps1_v_closed=4.5 must differ from tps1_v_open",
+         files=_plant("tps1_v_closed = 4.5")),
+    Case("plant-tps-above-vref", _run(*PLANT), "tps1_v_open=4.5 must not exceed adc_vref=3.3",
+         files=_plant("adc_vref = 3.3")),
+    Case("plant-bus-format-field", _run(*PLANT), "adc_max is not a known parameter",
+         files=_plant("adc_max = 1023")),
     # --- --profile-csv
     Case("csv-missing", _run("--profile-csv", "{d}/MISSING.csv"), "MISSING.csv"),
     Case("csv-empty", _run("--profile-csv", "{d}/p.csv"), "p.csv", files=_csv("")),
@@ -186,6 +231,7 @@ CASES = [
     # --- the other commands
     Case("busload-unknown-target", ("busload", "boat"), "boat"),
     Case("params-unknown-target", ("params", "boat"), "boat"),
+    Case("plant-params-unknown-target", ("plant-params", "boat"), "boat"),
     Case("bound-bad-number", ("bound", "--from-pct", "x"), "'x'"),
     Case("bound-beyond-travel", ("bound", "--to-pct", "150"), "--to-pct"),
     Case("bound-no-step", ("bound", "--from-pct", "30", "--to-pct", "30"), "no step"),
