@@ -12,6 +12,9 @@ from pathlib import Path
 import pytest
 from hilrun import payloads, run_scenario
 
+from canlayer.params import CalibrationError
+from hil.targets import get_target
+
 REPO = Path(__file__).resolve().parents[2]
 TESTS = REPO / "tests"
 PLATFORM = ("canlayer", "firmware", "plant_emulator", "hil")
@@ -63,3 +66,16 @@ def test_dummy_lockstep_repeats_and_its_faults_work(tmp_path: Path,
                         "tps2-offset:10@0.1", "--out", str(tmp_path / "x")],
                        capture_output=True, text=True, timeout=60, cwd=REPO, env=dummy_env)
     assert r.returncode == 2 and "unknown fault 'tps2-offset'" in r.stderr  # an ETB fault
+
+
+def test_a_plant_without_declared_parameters(tmp_path: Path, dummy_env: dict[str, str]) -> None:
+    """The dummy plant declares no parameters: no --plant, no plant-params, metrics say None."""
+    m, _ = run_scenario(tmp_path / "a", target="dummy", profile="step", duration_s=0.1)
+    assert m["plant_params"] is None and m["plant_file"] is None
+    for args in (("plant-params", "dummy"), ("run", "dummy", "--plant", "x.toml")):
+        r = subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True,
+                           text=True, timeout=60, cwd=REPO, env=dummy_env)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    with pytest.raises(CalibrationError, match="declares no plant parameters"):
+        get_target("dummy").plant.resolve_plant({"coulomb": 1.0})
