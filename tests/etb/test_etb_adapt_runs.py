@@ -58,3 +58,28 @@ def test_no_estimation_metrics_with_the_estimator_off(tmp_path):
                          sets={"adapt_enable": "0"})
     assert not any(k.startswith("adapt_") for k in m)
     assert np.all(tr["trace_p"][200:] == tr["trace_p"][200])  # P never moves
+
+
+def test_more_friction_is_relearned_and_the_fixed_compensator_is_left_behind(tmp_path):
+    """friction-scale:1.5 at 8 s on the sine: the estimate re-converges, the adaptive RMS comes
+    back within 20 % of its value before the change, the compensator calibrated for the old
+    friction stays clearly worse (tools/adapt_table.py has the long runs and the other faults)."""
+    kw = dict(profile="sine", duration_s=26.0, seed=3, faults=["friction-scale:1.5@8"])
+    ma, ta = run_scenario(tmp_path / "a", compensation="adaptive", **kw)
+    _, tf = run_scenario(tmp_path / "f", compensation="stribeck", **kw)
+    assert ma["adapt_fc_true_a"] == pytest.approx(1.5 * FC_TRUE)
+    assert ma["adapt_fc_converged_s"] is not None and 8.0 < ma["adapt_fc_converged_s"] <= 38.0
+    assert ma["adapt_ic_converged_s"] == 0.0  # the preload estimate never left its band
+
+    def ratio(tr) -> float:
+        return rms_window(tr, 20.0, 26.0) / rms_window(tr, 4.0, 8.0)
+
+    assert ratio(ta) <= 1.2
+    assert ratio(tf) >= 2.0
+
+
+def rms_window(trace, a_s: float, b_s: float) -> float:
+    t = trace["t_ms"]
+    sel = (t >= a_s * 1000) & (t < b_s * 1000)
+    e = trace["setpoint_pct"][sel] - trace["pos_pct"][sel]
+    return float(np.sqrt(np.mean(e * e)))
