@@ -96,7 +96,7 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
     ecu = read_report(rundir / "ecu_report.json")
     plant = read_report(rundir / "plant_report.json")
     values = target.ecu.params.resolve(cfg.calibration_overrides(target))
-    own = target.metrics(tr, values, ecu_states(target, spec))
+    own = target.metrics(tr, values, ecu_states(target, spec), cfg.plant_values(target))
     e, eloop, ploop, pp = ecu["ecu"], ecu["loop"], plant["loop"], plant["plant"]
     shadow = plant.get("shadow") or {}
     sim_s = plant["plant"]["ticks"] * TICK_S

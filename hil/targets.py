@@ -54,8 +54,9 @@ class Target:
     ``make_profile(name, duration_s, seed)`` and ``load_profile_csv(path, duration_s)`` give the
     per-tick setpoints (a sequence: ``len()`` ticks and ``[k]``; the throttle's generate
     themselves in chunks, so a run of any length holds one chunk); ``metrics(trace, values,
-    states)`` the target's metrics from the plant trace, the resolved calibration values and the
-    state names; ``plot(trace, path, title, states)`` draws ``plot.png``. The trace is a
+    states, plant)`` the target's metrics from the plant trace, the resolved calibration values,
+    the state names and the resolved plant parameters (None for a plant that declares none);
+    ``plot(trace, path, title, states)`` draws ``plot.png``. The trace is a
     :class:`~plant_emulator.trace.Trace`: both read it with ``trace.chunks(columns)``, so that
     the runner's memory does not grow with the run's length (``trace[name]``, a whole column,
     is for tests and tools).
@@ -70,7 +71,8 @@ class Target:
     csv_header: str
     make_profile: Callable[[str, float, int], Sequence[float]]
     load_profile_csv: Callable[[str, float], Sequence[float]]
-    metrics: Callable[[Trace, Mapping[str, Any], Mapping[str, int]], dict]
+    metrics: Callable[[Trace, Mapping[str, Any], Mapping[str, int], Mapping[str, Any] | None],
+                      dict]
     plot: Callable[[Trace, Path, str, Mapping[str, int]], None]
     key_metrics: tuple[str, ...] = ()
     options: tuple[TargetOption, ...] = field(default_factory=tuple)

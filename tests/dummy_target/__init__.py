@@ -36,7 +36,7 @@ def load_profile_csv(path: str, duration_s: float) -> np.ndarray:
     raise ValueError("the dummy target has no CSV profiles")
 
 
-def metrics(trace: Trace, values: dict, states: dict) -> dict:
+def metrics(trace: Trace, values: dict, states: dict, plant: dict | None) -> dict:
     """Read in chunks, as the runner wants it (no whole column of a long run is held)."""
     squares_mm2, n, final_mm = 0.0, 0, None
     for c in trace.chunks(("setpoint_mm", "pos_mm", "ecu_state")):

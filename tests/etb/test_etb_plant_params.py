@@ -140,3 +140,13 @@ def test_inprocess_build_takes_plant_overrides() -> None:
     assert plant.bench.plant.params == DEFAULT_ETB
     with pytest.raises(CalibrationError, match="static=0.2 must be at least"):
         inprocess.build(ETB, "step", 0.01, plant={"static": 0.2})
+
+
+def test_the_rise_time_bound_is_the_run_plants(tmp_path: Path) -> None:
+    """A heavier plate (30 % more plate inertia) has a slower time-optimal step: the bound the
+    rise time is judged against follows the plant file, not the default plant."""
+    kw = dict(profile="step", duration_s=0.6, seed=0)
+    m0, _ = run_scenario(tmp_path / "d", **kw)
+    heavy = {"plate_inertia": 1.3 * DEFAULT_ETB.plate_inertia}
+    m1, _ = run_scenario(tmp_path / "h", plant=heavy, plant_file="heavy.toml", **kw)
+    assert m1["rise_time_bound_ms"] > 1.03 * m0["rise_time_bound_ms"]  # 55.6 against 52.8 ms

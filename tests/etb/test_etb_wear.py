@@ -99,7 +99,7 @@ def test_three_times_the_friction_makes_the_plate_stick_longer_on_a_sine() -> No
     def stick(specs: list[str]) -> float:
         tr = _trace(specs, profile="sine", duration_s=3.0)
         values = ETB.ecu.params.resolve({})
-        m = ETB.metrics(ArrayTrace(tr), values, ecu_states(ETB, ETB.bus_spec()))
+        m = ETB.metrics(ArrayTrace(tr), values, ecu_states(ETB, ETB.bus_spec()), None)
         return m["max_stick_ms"]
 
     clean, worn = stick([]), stick(["friction-scale:3@0.5"])
