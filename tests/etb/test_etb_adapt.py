@@ -166,6 +166,11 @@ def converged(model: str):
 def test_non_exciting_data_leaves_the_estimates_and_p_alone(data, model):
     cal, s0 = converged(model)
     s = copy.deepcopy(s0)
+    # The plate has stood there for a while: the observer starts settled on the stretch's first
+    # sample. (Jumping to it from the converging stretch's last position with the current
+    # unchanged would be a motion of the filter's states, 34 % of travel in one tick, which the
+    # observer reads as a fast move against an inconsistent current.)
+    s.primed = False
     before = list(s.rls.theta_q24)
     run(cal, s, *data)
     after = s.rls.theta_q24
