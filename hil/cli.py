@@ -1,5 +1,5 @@
-"""``hil``: the bench's command line (``hil run``, ``hil bench``, ``hil bound``, ``hil busload``,
-``hil params``).
+"""``hil``: the bench's command line (``hil run``, ``hil identify``, ``hil bench``, ``hil bound``,
+``hil busload``, ``hil params``).
 
 User errors print one ``error: ...`` line and exit with status 2, never a traceback.
 """
@@ -68,6 +68,32 @@ def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
         tp.add_argument("--json", action="store_true", help="print all metrics as JSON")
 
 
+def _add_identify(sub: argparse._SubParsersAction) -> None:
+    from canlayer.transport import TRANSPORTS
+    from hil.etb.identify import CHOICES
+
+    p = sub.add_parser("identify", help="identify the throttle body: closed-loop experiments "
+                                        "through the HIL, fits, a calibration file")
+    p.add_argument("experiment", choices=CHOICES,
+                   help="spring (quasi-static ramp), stribeck (friction against speed), frf "
+                        "(closed-loop multisine, G_th), all (the three, one calibration)")
+    p.add_argument("--out", default="out/identify",
+                   help="output directory: identified.json, calibration.toml, identify.png, "
+                        "runs/ (default out/identify)")
+    p.add_argument("--transport", default="auto", help=f"{', '.join(TRANSPORTS)} (default auto)")
+    p.add_argument("--mode", default="lockstep", help="lockstep (default) or realtime")
+    p.add_argument("--seed", type=int, default=0, help="plant noise seed")
+    p.add_argument("--cal", metavar="FILE.toml",
+                   help="calibration to start from (sensor lines, current loop, and the "
+                        "nominal model the temporary servo uses); the identified values "
+                        "replace its keys in OUT/calibration.toml")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
+                   help="calibration override applied to every experiment's run, over the "
+                        "experiment's own temporary calibration")
+    p.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
+                   help="fault injection in every experiment's run (as hil run etb --fault)")
+
+
 def _interrupt(signum, frame):  # type: ignore[no-untyped-def]
     raise KeyboardInterrupt  # SIGTERM before a run has its own handlers: the same as Ctrl-C
 
@@ -125,6 +151,7 @@ def _main(argv: list[str] | None) -> int:
     parser = _Parser(prog="hil", description=__doc__)
     sub = parser.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     _add_run(sub, targets)
+    _add_identify(sub)
     b = sub.add_parser("bench", help="benchmark: lockstep speed, tick cost, realtime jitter")
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
     b.add_argument("--realtime-duration", type=float, default=60.0, help="realtime run (s)")
@@ -167,6 +194,8 @@ def _main(argv: list[str] | None) -> int:
 def _dispatch(args: argparse.Namespace, targets: dict) -> int:
     if args.cmd == "run":
         return _cmd_run(args, targets[args.target])
+    if args.cmd == "identify":
+        return _cmd_identify(args, targets["etb"])
     if args.cmd == "bench":
         from hil.benchmark import run_bench
         from hil.config import MAX_DURATION_S, RunError
@@ -261,6 +290,50 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
         files = ["metrics.json", "frames.log", "trace.npz", "bus.dbc"]
         files += [f for f in ("plot.png", "timing.png") if (Path(cfg.out) / f).exists()]
         print(f"results in {cfg.out}/ ({', '.join(files)})")
+    return 0
+
+
+def _cmd_identify(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
+    from hil.config import RunError, parse_sets
+    from hil.etb.identify import run_identify
+    from hil.identify import IdentifyConfig
+
+    cal = {}
+    if args.cal is not None:
+        from hil.calfile import read_calibration
+
+        try:
+            cal = read_calibration(Path(args.cal), target.ecu.params)
+        except ValueError as exc:  # CalibrationError
+            raise RunError(f"--cal {exc}") from None
+    sets = parse_sets(args.sets)
+    try:
+        target.ecu.params.resolve({**cal, **sets})
+    except ValueError as exc:
+        raise RunError(f"--set {exc}" if sets else f"--cal {args.cal}: {exc}") from None
+    out = Path(args.out)
+    if not args.out.strip():
+        raise RunError("bad --out '': an output directory expected")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunError(f"cannot use output directory {out}: {exc.strerror or exc}") from None
+    icfg = IdentifyConfig(target=target.name, out=str(out), transport=args.transport,
+                          mode=args.mode, seed=args.seed, cal=cal, cal_file=args.cal,
+                          sets=sets, faults=list(args.faults))
+
+    def progress(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    r = run_identify(args.experiment, icfg, progress)
+    width = max(len(k) for k in r["identified"])
+    print(f"{'value':{width}s} {'identified':>12s} {'true':>12s} {'error %':>8s}")
+    for key, e in r["identified"].items():
+        err = "-" if e["error_pct"] is None else f"{e['error_pct']:+.1f}"
+        true = "-" if e["true"] is None else f"{e['true']:.5g}"
+        print(f"{key:{width}s} {e['value']:12.5g} {true:>12s} {err:>8s}")
+    print(f"results in {out}/ (identified.json, calibration.toml, identify.png, runs/); "
+          f"hil run etb --cal {out}/calibration.toml runs with it")
     return 0
 
 
