@@ -10,13 +10,14 @@ stick-slip; it uses only the calibration's nominal ``gth_b`` and needs no identi
 The measurements are what the ECU sees: both TPS through the calibration's sensor lines,
 averaged, and the current sense.
 
-* ``spring`` (seed Fig. 3): a quasi-static triangle 2 -> 90 -> 2 % at 40 %/s through
-  limp-home, friction compensation and spring feed-forward off. On the moving samples the
-  current is ``k (x - x_lh) + Ic sign(x - x_lh) + Fh sign(v)``: a least-squares fit of the
-  spring rate ``k``, the preload ``Ic`` and the hysteresis half-width ``Fh`` (the friction
-  while sliding, Fc plus the small viscous share at the ramp's speed), with the limp-home
-  position ``x_lh`` found by a line search.
-* ``stribeck`` (Fig. 4): constant-velocity segments at 2 .. 200 %/s in both directions, the
+* ``spring`` (seed Fig. 3): a quasi-static triangle 2 -> 80 -> 2 % at 60 %/s through
+  limp-home, friction compensation and spring feed-forward off. The limp-home position
+  ``x_lh`` is where the plate dwells on the ramp (the preload's notch holds it while the
+  current crosses 2 Ic). On the samples moving steadily with the ramp the current is ``k (x -
+  x_lh) + Ic sign(x - x_lh) + Fh sign(v)``: a least-squares fit of the spring rate ``k``, the
+  preload ``Ic`` and the hysteresis half-width ``Fh`` (the friction while sliding: Fc plus
+  the viscous share R v, 3 % of it at the ramp's speed).
+* ``stribeck`` (Fig. 4): constant-velocity segments at 5 .. 200 %/s in both directions, the
   known spring (the calibration's: run ``spring`` first, as ``all`` does) subtracted: the
   friction current against velocity, and the breakaway current at each start from rest.
   Least squares of ``F(v) = sign(v) (Fc + (Fs - Fc) exp(-(v/vs)^2)) + R v``. What the data
@@ -82,30 +83,34 @@ SERVO: dict[str, Any] = {
 NO_SPRING_FF = {"ff_spring_k_a_pct": 0.0, "ff_preload_a": 0.0}
 
 # ------------------------------------------------------------------ spring experiment
-SPRING_LO_PCT, SPRING_HI_PCT = 2.0, 90.0
-SPRING_RATE_PCT_S = 40.0
+SPRING_LO_PCT, SPRING_HI_PCT = 2.0, 80.0
+SPRING_RATE_PCT_S = 60.0
 SPRING_HOLD_S = 0.5  # at the start: INIT -> RUN (20 ms), the plate goes to 2 % and settles
 SPRING_TOP_S = 0.3
 LH_BAND_PCT = 0.12  # samples this close to limp-home are left out of the fit (the notch)
-MIN_MOVING = 0.3  # a sample is "moving" at more than this fraction of the ramp's speed
+SPRING_ACC_MAX = 300.0  # %/s^2: J a below 0.04 A (b ~ 7000 %/s^2/A)
 
 # ------------------------------------------------------------------ Stribeck experiment
-STRIBECK_LO_PCT = 15.0
-STRIBECK_LEAD_S = 0.7  # at the slowest speed from rest: the breakaway and its slip
+STRIBECK_LO_PCT = 12.0
+STRIBECK_LEAD_S = 0.6  # from rest at STRIBECK_LEAD_PCT_S: the breakaway and its slip
+STRIBECK_LEAD_PCT_S = 2.0  # slow: the current creeps up to the breakaway (~1 mA a tick)
 # (speed %/s, segment s): every segment is long enough for the loop to settle (~50 ms)
-STRIBECK_SEGMENTS = ((2.0, 0.4), (5.0, 0.35), (10.0, 0.3), (20.0, 0.3), (50.0, 0.25),
-                     (100.0, 0.15), (200.0, 0.1))
+STRIBECK_SEGMENTS = ((5.0, 0.3), (10.0, 0.25), (20.0, 0.25), (50.0, 0.25), (100.0, 0.4))
+STRIBECK_ACC_PCT_S2 = 2000.0  # between segments: J a = 0.28 A while the speed changes
 STRIBECK_HOLD_S = 0.5
 STRIBECK_TOP_S = 0.4
-SEGMENT_SKIP = 0.4  # the first 40 % of a segment (at least 40 ms) is the loop settling
+SEGMENT_SKIP = 0.25  # the first 25 % of a segment (at least 40 ms) is the loop settling
+STEADY_TOL = 0.1  # a segment's mean speed within 10 % of the commanded one
 STEADY_HALF = 20  # samples each side of the velocity that must never stop in a segment
 BREAK_DETECT_PCT = 0.15  # moved this far from rest (5 TPS counts): it broke away
+BREAK_REST_PCT = 0.05  # ... and it still rested within this (2.3 sigma of the TPS noise)
+BREAK_TREND_S = 0.04
 VS_FROM_BOUND = 1.0 / 3.0  # the calibration's vs: a third of the data's upper bound
 
 # ------------------------------------------------------------------ FRF experiment
 FRF_LO_PCT, FRF_HI_PCT = 20.0, 80.0
 FRF_CARRIER_PCT_S = 60.0  # one stroke = 1 s
-FRF_STROKES = 7  # the first stroke starts from rest: 6 windows are averaged
+FRF_STROKES = 5  # the first stroke starts from rest: 4 windows are averaged
 FRF_PERIOD_S = 0.5  # multisine period = the analysis window: lines on multiples of 2 Hz
 FRF_LINES_HZ = (4.0, 6.0, 8.0, 12.0, 16.0, 22.0, 30.0, 40.0, 50.0)
 FRF_SKIP_S = 0.25  # after a reversal, before the window (the reversal's transient)
@@ -207,26 +212,32 @@ def spring_design(v: Mapping[str, Any]) -> Design:
 
 def stribeck_design(v: Mapping[str, Any]) -> Design:
     """Up from STRIBECK_LO_PCT through the segments, slowest first, a hold, then down
-    through the same segments; each sweep starts from rest at the slowest speed."""
-    points = [(0.0, STRIBECK_LO_PCT), (STRIBECK_HOLD_S, STRIBECK_LO_PCT)]
+    through the same segments; each sweep starts from rest at STRIBECK_LEAD_PCT_S, and the
+    speed changes between segments at a constant acceleration (STRIBECK_ACC_PCT_S2: a step
+    in speed would leave the loop's overshoot in the next segment)."""
+    vel: list[np.ndarray] = [np.zeros(int(round(STRIBECK_HOLD_S / TICK)))]
     segments: list[dict[str, Any]] = []
     breakaways: list[dict[str, Any]] = []
-    t, x = STRIBECK_HOLD_S, STRIBECK_LO_PCT
+
+    def now() -> float:
+        return sum(len(q) for q in vel) * TICK
+
     for direction in (1.0, -1.0):
-        v0 = STRIBECK_SEGMENTS[0][0]
-        breakaways.append({"t_s": t, "dir": direction})
-        t += STRIBECK_LEAD_S
-        x += direction * v0 * STRIBECK_LEAD_S
-        points.append((t, x))
+        breakaways.append({"t_s": now(), "dir": direction,
+                           "search_s": STRIBECK_LEAD_S + STRIBECK_SEGMENTS[0][1]})
+        v_prev = STRIBECK_LEAD_PCT_S
+        vel.append(np.full(int(round(STRIBECK_LEAD_S / TICK)), direction * v_prev))
         for speed, dur in STRIBECK_SEGMENTS:
-            segments.append({"t0_s": t, "t1_s": t + dur, "v_pct_s": direction * speed})
-            t += dur
-            x += direction * speed * dur
-            points.append((t, x))
-        t += STRIBECK_TOP_S
-        points.append((t, x))
-    points.append((t + 0.1, x))
-    ts, sp = _knots(points)
+            n_tr = int(math.ceil((speed - v_prev) / STRIBECK_ACC_PCT_S2 / TICK))
+            vel.append(direction * np.linspace(v_prev, speed, n_tr + 1)[1:])
+            segments.append({"t0_s": now(), "t1_s": now() + dur, "v_pct_s": direction * speed})
+            vel.append(np.full(int(round(dur / TICK)), direction * speed))
+            v_prev = speed
+        vel.append(np.zeros(int(round(STRIBECK_TOP_S / TICK))))
+    vel.append(np.zeros(100))
+    speed_sp = np.concatenate(vel)
+    sp = STRIBECK_LO_PCT + np.concatenate([[0.0], np.cumsum(speed_sp[:-1]) * TICK])
+    ts = np.arange(len(sp)) * TICK
     ov = {**SERVO, "friction_mode": "off"}
     lo, hi = float(sp.min()), float(sp.max())
     return Design(ts, sp, ov, f"constant-velocity segments {STRIBECK_SEGMENTS[0][0]:g} .. "
@@ -284,9 +295,16 @@ def frf_design(v: Mapping[str, Any]) -> Design:
 
 # ================================================================== fits
 def fit_spring(tr: Mapping[str, np.ndarray], v: Mapping[str, Any], d: Design) -> dict:
+    """Limp-home from where the plate dwells while the ramp goes on (the preload's notch
+    holds it there while the current crosses 2 Ic), then least squares of ``k (x - x_lh) +
+    Ic sign(x - x_lh) + Fh sign(v)`` on the samples that move steadily with the ramp (speed
+    within 10 % of the ramp's, acceleration below ``SPRING_ACC_MAX``: there the current is
+    the spring's and the friction's alone, whatever the loop's transient)."""
     x, i = measured(tr, v)
     vel = slope(x)
+    acc = slope(vel, 20)
     rate = d.meta["rate_pct_s"]
+    v_cmd = np.gradient(tr["setpoint_pct"], TICK)
     run = _run_mask(tr)
     asked = d.meta["hi_pct"] - d.meta["lo_pct"]
     if not run.any():
@@ -296,45 +314,35 @@ def fit_spring(tr: Mapping[str, np.ndarray], v: Mapping[str, Any], d: Design) ->
         raise IdentifyFailed(
             f"identify spring: the plate moved over {span:.1f} % of the ramp's {asked:g} % "
             "(stuck, current-limited or too stiff): no spring characteristic to fit")
-    moving = run & np.isfinite(vel) & (np.abs(vel) > MIN_MOVING * rate)
-    xm, im, sv = x[moving], i[moving], np.sign(vel[moving])
-
-    def solve(lh: float) -> tuple[np.ndarray, float, int, int]:
-        dx = xm - lh
-        keep = np.abs(dx) > LH_BAND_PCT
-        a = np.column_stack([dx[keep], np.sign(dx[keep]), sv[keep]])
-        sol, *_ = np.linalg.lstsq(a, im[keep], rcond=None)
-        r = im[keep] - a @ sol
-        return sol, float(np.mean(r * r)), int((dx[keep] < 0).sum()), int((dx[keep] > 0).sum())
-
-    lo = max(float(np.percentile(xm, 1)), 0.0)
-    hi = min(float(np.percentile(xm, 99)), 50.0)
-    hi = min(hi, 30.0)  # ff_limp_home_pct's range
-    best: tuple[float, float] | None = None
-    for fine in (False, True):
-        if best is None and fine:
-            break
-        pts = (np.arange(best[0] - 0.05, best[0] + 0.05, 0.005) if fine and best
-               else np.arange(lo, hi, 0.05))
-        for lh in pts:
-            sol, mse, n_lo, n_hi = solve(float(lh))
-            if min(n_lo, n_hi) < 50:
-                continue
-            if best is None or mse < best[1]:
-                best = (float(lh), mse)
-    if best is None:
-        raise IdentifyFailed("identify spring: the plate never moved on both sides of "
-                             "limp-home: the preload's notch cannot be found")
-    lh = best[0]
-    sol, mse, n_lo, n_hi = solve(lh)
-    k, preload, half = (float(s) for s in sol)
+    ramping = run & (np.abs(v_cmd) > 0.5 * rate)
+    with np.errstate(invalid="ignore"):
+        dwell = (ramping & (np.abs(vel) < 0.2 * rate) & (x > d.meta["lo_pct"] + 1.0)
+                 & (x < min(d.meta["hi_pct"] - 1.0, 30.0)))
+        steady = (ramping & (np.abs(vel - v_cmd) < 0.1 * rate)
+                  & (np.abs(acc) < SPRING_ACC_MAX))
+    if dwell.sum() < 10:
+        raise IdentifyFailed("identify spring: the plate never dwelt at a limp-home notch on "
+                             f"the ramp between {d.meta['lo_pct'] + 1:g} and 30 %: no preload "
+                             "step to fit")
+    lh = float(np.median(x[dwell]))
+    dx = x[steady] - lh
+    keep = np.abs(dx) > LH_BAND_PCT
+    dx, im, sv = dx[keep], i[steady][keep], np.sign(v_cmd[steady][keep])
+    n_lo, n_hi = int((dx < 0).sum()), int((dx > 0).sum())
+    if n_hi < 100 or min((sv[dx > 0] > 0).sum(), (sv[dx > 0] < 0).sum()) < 20:
+        raise IdentifyFailed("identify spring: too few samples moving steadily above limp-home "
+                             f"in both directions ({n_hi}): the plate does not follow the ramp")
+    a = np.column_stack([dx, np.sign(dx), sv])
+    sol, *_ = np.linalg.lstsq(a, im, rcond=None)
+    r = im - a @ sol
+    k, preload, half = (float(q) for q in sol)
     if not (k > 0 and preload >= 0 and half > 0):
         raise IdentifyFailed(f"identify spring: no physical fit (k {k:.4g} A/%, preload "
                              f"{preload:.4g} A, hysteresis {half:.4g} A)")
     return {"k_a_pct": k, "preload_a": preload, "limp_home_pct": lh, "half_width_a": half,
-            "residual_rms_a": math.sqrt(mse), "samples": int(moving.sum()),
-            "below_lh": n_lo, "above_lh": n_hi, "span_pct": span,
-            "plot": {"x": x[run][::5], "i": i[run][::5]}}
+            "residual_rms_a": float(np.sqrt(np.mean(r * r))), "samples": int(keep.sum()),
+            "below_lh": n_lo, "above_lh": n_hi, "dwell_samples": int(dwell.sum()),
+            "span_pct": span, "plot": {"x": x[run][::5], "i": i[run][::5]}}
 
 
 def fit_stribeck(tr: Mapping[str, np.ndarray], v: Mapping[str, Any], d: Design) -> dict:
@@ -355,7 +363,7 @@ def fit_stribeck(tr: Mapping[str, np.ndarray], v: Mapping[str, Any], d: Design) 
         tt = t[m] - t[m].mean()
         vel = float((tt @ (x[m] - x[m].mean())) / (tt @ tt))
         inst = slope(x, STEADY_HALF)[m]  # noise sigma ~0.5 %/s: a stick shows as <= 0
-        steady = (abs(vel - seg["v_pct_s"]) < 0.25 * abs(seg["v_pct_s"])
+        steady = (abs(vel - seg["v_pct_s"]) < STEADY_TOL * abs(seg["v_pct_s"])
                   and np.all(np.sign(inst[np.isfinite(inst)]) == np.sign(seg["v_pct_s"])))
         pt = {"v_cmd_pct_s": seg["v_pct_s"], "v_pct_s": vel, "f_a": float(f_all[m].mean()),
               "x_pct": float(x[m].mean()), "samples": int(m.sum())}
@@ -364,11 +372,10 @@ def fit_stribeck(tr: Mapping[str, np.ndarray], v: Mapping[str, Any], d: Design) 
         raise IdentifyFailed(
             f"identify stribeck: only {len(points)} of {len(d.meta['segments'])} segments at "
             "a steady speed (the plate sticks or cannot follow): friction cannot be fitted")
-    i_smooth = np.convolve(f_all, np.ones(5) / 5, mode="same")
     breaks = []
     for b in d.meta["breakaways"]:
         rest = run & (t >= b["t_s"] - 0.2) & (t < b["t_s"])
-        after = np.flatnonzero(run & (t >= b["t_s"]) & (t < b["t_s"] + STRIBECK_LEAD_S))
+        after = np.flatnonzero(run & (t >= b["t_s"]) & (t < b["t_s"] + b["search_s"]))
         if rest.sum() < 50 or after.size == 0:
             continue
         x0 = float(np.median(x[rest]))
@@ -376,11 +383,19 @@ def fit_stribeck(tr: Mapping[str, np.ndarray], v: Mapping[str, Any], d: Design) 
         if moved.size == 0:
             raise IdentifyFailed(
                 f"identify stribeck: the plate never broke away from rest at {x0:.1f} % "
-                f"within {STRIBECK_LEAD_S:g} s (stuck, current-limited or too stiff)")
-        j = slice(after[0], moved[0] + 1)
-        peak = float(np.max(b["dir"] * i_smooth[j]))
-        breaks.append({"dir": b["dir"], "fs_a": peak, "x_pct": x0,
-                       "t_s": float(t[moved[0]])})
+                f"within {b['search_s']:g} s (stuck, current-limited or too stiff)")
+        # the start of the motion: back from the detection to the last sample at rest
+        j = int(moved[0])
+        while j > after[0] and abs(x[j] - x0) > BREAK_REST_PCT:
+            j -= 1
+        # the current's trend over the last BREAK_TREND_S at rest, at that instant (the loop
+        # puts tens of mA of noise on the current: its peak would overstate Fs)
+        w = np.arange(max(int(after[0]), j - int(round(BREAK_TREND_S / TICK))), j + 1)
+        if w.size < 10:
+            continue
+        c = np.polyfit(t[w] - t[j], b["dir"] * f_all[w], 1)
+        breaks.append({"dir": b["dir"], "fs_a": float(c[1]), "x_pct": x0,
+                       "t_s": float(t[j])})
     if not breaks:
         raise IdentifyFailed("identify stribeck: no breakaway from rest measured")
     vs_pts = np.array([p["v_pct_s"] for p in points])
@@ -654,9 +669,10 @@ def plot(out: Outcome, truth: Mapping[str, float], path: Path, title: str) -> No
             ax.plot(xs, spring_current(xs, fit["k_a_pct"], fit["preload_a"],
                                        fit["limp_home_pct"]) + sgn * fit["half_width_a"],
                     "C0" + ls, lw=1.2, label="fit, opening" if sgn > 0 else "fit, closing")
-        ax.plot(xs, spring_current(xs, t["ff_spring_k_a_pct"], t["ff_preload_a"],
-                                   t["ff_limp_home_pct"]), "C3:", lw=1.2,
-                label="true spring + preload")
+        for sgn in (1.0, -1.0):
+            ax.plot(xs, spring_current(xs, t["ff_spring_k_a_pct"], t["ff_preload_a"],
+                                       t["ff_limp_home_pct"]) + sgn * t["friction_fc_a"],
+                    "C3:", lw=1.2, label="true spring + preload +/- Fc" if sgn > 0 else None)
         ax.set_xlabel("position [%]")
         ax.set_ylabel("current [A]")
         ax.set_title("spring: quasi-static ramp (seed Fig. 3)")
@@ -702,11 +718,15 @@ def plot(out: Outcome, truth: Mapping[str, float], path: Path, title: str) -> No
                   (model(p["free"]["b"], p["free"]["a1"], p["free"]["a0"]), "C2--",
                    "free 3-parameter fit"),
                   (model(t["gth_b"], t["gth_a1"], t["gth_a0"]), "C3:", "true"))
+        def phase(h: np.ndarray) -> np.ndarray:  # G_th lags by 0 .. 180 deg: no wrap at 180
+            deg = np.degrees(np.angle(h))
+            return np.where(deg > 90.0, deg - 360.0, deg)
+
         ax_m.loglog(f, np.abs(g), "o", color="k", label="measured S_r,theta / S_r,u")
-        ax_p.semilogx(f, np.degrees(np.angle(g)), "o", color="k", label="measured")
+        ax_p.semilogx(f, phase(g), "o", color="k", label="measured")
         for c, style, label in curves:
             ax_m.loglog(ff, np.abs(c), style, lw=1.2, label=label)
-            ax_p.semilogx(ff, np.degrees(np.angle(c)), style, lw=1.2, label=label)
+            ax_p.semilogx(ff, phase(c), style, lw=1.2, label=label)
         for ax in (ax_m, ax_p):
             ax.axvspan(*FRF_BAND_HZ, color="C0", alpha=0.06)
             ax.grid(alpha=0.3, which="both")
