@@ -765,10 +765,22 @@ def run_identify(which: str, icfg: IdentifyConfig, progress: Progress) -> dict:
         "cal_file": icfg.cal_file,
         "identified": out.identified,
         "calibration": "calibration.toml",
-        "calibration_keys": {k: values[k] for k in out.cal},
+        "calibration_keys": {k: _toml_typed(k, values[k]) for k in out.cal},
         "experiments": out.details,
         "runs": {n: f"runs/{n}" for n in out.details},
     }
     write_json(outdir / "identified.json", result)
     plot(out, truth, outdir / "identify.png", f"hil identify {which} (seed {icfg.seed})")
     return result
+
+
+def _toml_typed(key: str, value: Any) -> Any:
+    """A resolved value as the calibration file writes it (an enum's label, a flag's bool)."""
+    from firmware.etb.calibration import PARAMS
+
+    p = PARAMS[key]
+    if p.kind == "enum":
+        return p.choices[int(value)]
+    if p.kind == "bool":
+        return bool(value)
+    return value
