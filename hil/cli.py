@@ -331,7 +331,9 @@ def _cmd_identify(args: argparse.Namespace, target) -> int:  # type: ignore[no-u
     for key, e in r["identified"].items():
         err = "-" if e["error_pct"] is None else f"{e['error_pct']:+.1f}"
         true = "-" if e["true"] is None else f"{e['true']:.5g}"
-        print(f"{key:{width}s} {e['value']:12.5g} {true:>12s} {err:>8s}")
+        note = ("  (not resolvable: <= {:.3g})".format(e["upper_bound"])
+                if e.get("resolvable") is False else "")
+        print(f"{key:{width}s} {e['value']:12.5g} {true:>12s} {err:>8s}{note}")
     print(f"results in {out}/ (identified.json, calibration.toml, identify.png, runs/); "
           f"hil run etb --cal {out}/calibration.toml runs with it")
     return 0
