@@ -91,6 +91,9 @@ def _add_identify(sub: argparse._SubParsersAction) -> None:
                    help="calibration to start from (sensor lines, current loop, and the "
                         "nominal model the temporary servo uses); the identified values "
                         "replace its keys in OUT/calibration.toml")
+    p.add_argument("--plant", metavar="FILE.toml",
+                   help="plant parameter file (`hil plant-params etb --toml` writes one): "
+                        "identify another throttle body; identified.json compares with it")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
                    help="calibration override applied to every experiment's run, over the "
                         "experiment's own temporary calibration")
@@ -322,18 +325,27 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
 
 
 def _cmd_identify(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
+    from hil.calfile import read_calibration
     from hil.config import RunError, parse_sets
     from hil.etb.identify import run_identify
     from hil.identify import IdentifyConfig
 
     cal = {}
     if args.cal is not None:
-        from hil.calfile import read_calibration
-
         try:
             cal = read_calibration(Path(args.cal), target.ecu.params)
         except ValueError as exc:  # CalibrationError
             raise RunError(f"--cal {exc}") from None
+    run_fields: dict = {}
+    if args.plant is not None:
+        try:
+            plant = read_calibration(Path(args.plant), target.plant.params, what="plant")
+            target.plant.resolve_plant(plant)
+        except ValueError as exc:  # CalibrationError
+            text = str(exc)
+            raise RunError(f"--plant {text}" if text.startswith(args.plant)
+                           else f"--plant {args.plant}: {text}") from None
+        run_fields = {"plant": plant, "plant_file": args.plant}
     sets = parse_sets(args.sets)
     try:
         target.ecu.params.resolve({**cal, **sets})
@@ -348,7 +360,7 @@ def _cmd_identify(args: argparse.Namespace, target) -> int:  # type: ignore[no-u
         raise RunError(f"cannot use output directory {out}: {exc.strerror or exc}") from None
     icfg = IdentifyConfig(target=target.name, out=str(out), transport=args.transport,
                           mode=args.mode, seed=args.seed, cal=cal, cal_file=args.cal,
-                          sets=sets, faults=list(args.faults))
+                          sets=sets, faults=list(args.faults), run_fields=run_fields)
 
     def progress(line: str) -> None:
         print(line, file=sys.stderr, flush=True)

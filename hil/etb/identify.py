@@ -64,7 +64,7 @@ from hil.identify import (
     run_experiment,
     validate_runs,
 )
-from plant_emulator.etb.params import DEFAULT_ETB, EtbParams
+from plant_emulator.etb.params import PLANT_PARAMS, EtbParams, etb_params
 
 EXPERIMENTS = ("spring", "stribeck", "frf")
 CHOICES = (*EXPERIMENTS, "all")
@@ -143,8 +143,9 @@ def true_values(p: EtbParams) -> dict[str, float]:
 
 
 def plant_params(icfg: IdentifyConfig) -> EtbParams:
-    """The emulated plant's parameters (the truth the JSON compares with)."""
-    return DEFAULT_ETB
+    """The emulated plant's parameters (the truth the JSON compares with): the defaults under
+    the plant file's values (``--plant``), which every experiment's run gets too."""
+    return etb_params(PLANT_PARAMS.resolve(icfg.run_fields.get("plant") or {}))
 
 
 # ================================================================== signals
@@ -763,6 +764,7 @@ def run_identify(which: str, icfg: IdentifyConfig, progress: Progress) -> dict:
         "seed": icfg.seed,
         "transport": icfg.transport,
         "cal_file": icfg.cal_file,
+        "plant_file": icfg.run_fields.get("plant_file"),
         "identified": out.identified,
         "calibration": "calibration.toml",
         "calibration_keys": {k: _toml_typed(k, values[k]) for k in out.cal},

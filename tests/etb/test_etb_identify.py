@@ -156,3 +156,38 @@ def test_spring_fit_on_a_synthetic_hysteresis_loop() -> None:
     assert (fit["k_a_pct"], fit["preload_a"], fit["half_width_a"]) == pytest.approx(
         (k, pre, fh), rel=1e-6)
     assert math.isfinite(fit["residual_rms_a"])
+
+
+# ------------------------------------------------------------------ a second throttle body
+SECOND_PLANT = {  # friction x1.4, spring rate x1.35, preload x1.3, inertia x1.35
+    "plate_inertia": 0.003283, "spring_k": 0.11745, "spring_preload": 0.5148,
+    "coulomb": 0.3976, "static": 0.51688,
+}
+
+
+def test_identify_all_on_a_second_plant(tmp_path) -> None:
+    """`--plant FILE` passes through to every experiment's run and to the truth the JSON
+    compares with. Friction, spring and inertia at least 30 % off the default plant (and so
+    off the nominal model the temporary servo uses): the same values within 15 %, except a1
+    (within 30 %: the viscous slope R that a1 = b R takes is biased on this heavier body,
+    +18 %, by what is left of the servo's velocity transient in the Stribeck segments)."""
+    from plant_emulator.etb.params import PLANT_PARAMS, etb_params
+
+    plant = tmp_path / "plant.toml"
+    plant.write_text("".join(f"{k} = {v!r}\n" for k, v in SECOND_PLANT.items()))
+    r = hil("identify", "all", "--transport", "unix", "--plant", str(plant), "--out",
+            str(tmp_path / "out"), env=env(tmp_path), timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    result = json.loads((tmp_path / "out" / "identified.json").read_text())
+    assert result["plant_file"] == str(plant)
+    p2 = etb_params(PLANT_PARAMS.resolve(SECOND_PLANT))
+    truth, default = ident.true_values(p2), ident.true_values(DEFAULT_ETB)
+    for key in ("friction_fc_a", "friction_fs_a", "ff_spring_k_a_pct", "gth_b"):
+        assert abs(truth[key] / default[key] - 1.0) >= 0.25  # b = Km/J: 1/1.35 - 1 = -26 %
+    assert p2.inertia / DEFAULT_ETB.inertia == pytest.approx(1.35, rel=1e-3)
+    got = result["identified"]
+    for key in WITHIN_15:
+        assert got[key]["true"] == pytest.approx(truth[key])
+        limit = 30.0 if key == "gth_a1" else 15.0
+        assert abs(got[key]["error_pct"]) < limit, (key, got[key])
+    assert node_processes(str(tmp_path)) == []
