@@ -85,6 +85,11 @@ NO_SPRING_FF = {"ff_spring_k_a_pct": 0.0, "ff_preload_a": 0.0}
 # ------------------------------------------------------------------ spring experiment
 SPRING_LO_PCT, SPRING_HI_PCT = 2.0, 80.0
 SPRING_RATE_PCT_S = 60.0
+# The ramp is run twice, at 60 and at 150 %/s: the friction on the steady samples is
+# Fc sign(v) + R v, so the two speeds separate the viscous slope R from Fc. On long strokes at
+# constant speed the loop has settled, where the Stribeck segments' speed changes leave a
+# ringing servo that biases R (by +18 % on a 35 % heavier body).
+SPRING_RATES_PCT_S = (SPRING_RATE_PCT_S, 150.0)
 SPRING_HOLD_S = 0.5  # at the start: INIT -> RUN (20 ms), the plate goes to 2 % and settles
 SPRING_TOP_S = 0.3
 LH_BAND_PCT = 0.12  # samples this close to limp-home are left out of the fit (the notch)
@@ -198,17 +203,21 @@ def _knots(points: list[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def spring_design(v: Mapping[str, Any]) -> Design:
-    lo, hi, rate = SPRING_LO_PCT, SPRING_HI_PCT, SPRING_RATE_PCT_S
-    t1 = SPRING_HOLD_S + (hi - lo) / rate
-    t2 = t1 + SPRING_TOP_S
-    t3 = t2 + (hi - lo) / rate
-    ts, sp = _knots([(0.0, lo), (SPRING_HOLD_S, lo), (t1, hi), (t2, hi), (t3, lo),
-                     (t3 + 0.1, lo)])
+    lo, hi = SPRING_LO_PCT, SPRING_HI_PCT
+    knots = [(0.0, lo), (SPRING_HOLD_S, lo)]
+    for rate in SPRING_RATES_PCT_S:
+        t = knots[-1][0]
+        t1 = t + (hi - lo) / rate
+        t2 = t1 + SPRING_TOP_S
+        t3 = t2 + (hi - lo) / rate
+        knots += [(t1, hi), (t2, hi), (t3, lo), (t3 + SPRING_TOP_S, lo)]
+    ts, sp = _knots(knots)
     ov = {**SERVO, **NO_SPRING_FF, "friction_mode": "off"}
-    return Design(ts, sp, ov, f"quasi-static ramp {lo:g} -> {hi:g} -> {lo:g} % at {rate:g} %/s "
+    rates = " and ".join(f"{r:g}" for r in SPRING_RATES_PCT_S)
+    return Design(ts, sp, ov, f"quasi-static ramp {lo:g} -> {hi:g} -> {lo:g} % at {rates} %/s "
                               "through limp-home, friction compensation and spring "
                               "feed-forward off",
-                  {"lo_pct": lo, "hi_pct": hi, "rate_pct_s": rate})
+                  {"lo_pct": lo, "hi_pct": hi, "rates_pct_s": SPRING_RATES_PCT_S})
 
 
 def stribeck_design(v: Mapping[str, Any]) -> Design:
@@ -298,13 +307,16 @@ def frf_design(v: Mapping[str, Any]) -> Design:
 def fit_spring(tr: Mapping[str, np.ndarray], v: Mapping[str, Any], d: Design) -> dict:
     """Limp-home from where the plate dwells while the ramp goes on (the preload's notch
     holds it there while the current crosses 2 Ic), then least squares of ``k (x - x_lh) +
-    Ic sign(x - x_lh) + Fh sign(v)`` on the samples that move steadily with the ramp (speed
-    within 10 % of the ramp's, acceleration below ``SPRING_ACC_MAX``: there the current is
-    the spring's and the friction's alone, whatever the loop's transient)."""
+    Ic sign(x - x_lh) + Fh sign(v) + R v`` on the samples that move steadily with the ramp
+    (speed within 10 % of the ramp's, acceleration below ``SPRING_ACC_MAX``: there the current
+    is the spring's and the friction's alone, whatever the loop's transient). With ramps at
+    two speeds ``Fh`` is the Coulomb friction and ``R`` the viscous slope; with one, ``R`` is
+    not separable and ``Fh`` holds the viscous share at that speed."""
     x, i = measured(tr, v)
     vel = slope(x)
     acc = slope(vel, 20)
-    rate = d.meta["rate_pct_s"]
+    rates = tuple(d.meta["rates_pct_s"])
+    rate = min(rates)
     v_cmd = np.gradient(tr["setpoint_pct"], TICK)
     run = _run_mask(tr)
     asked = d.meta["hi_pct"] - d.meta["lo_pct"]
@@ -319,7 +331,7 @@ def fit_spring(tr: Mapping[str, np.ndarray], v: Mapping[str, Any], d: Design) ->
     with np.errstate(invalid="ignore"):
         dwell = (ramping & (np.abs(vel) < 0.2 * rate) & (x > d.meta["lo_pct"] + 1.0)
                  & (x < min(d.meta["hi_pct"] - 1.0, 30.0)))
-        steady = (ramping & (np.abs(vel - v_cmd) < 0.1 * rate)
+        steady = (ramping & (np.abs(vel - v_cmd) < 0.1 * np.abs(v_cmd))
                   & (np.abs(acc) < SPRING_ACC_MAX))
     if dwell.sum() < 10:
         raise IdentifyFailed("identify spring: the plate never dwelt at a limp-home notch on "
@@ -328,19 +340,24 @@ def fit_spring(tr: Mapping[str, np.ndarray], v: Mapping[str, Any], d: Design) ->
     lh = float(np.median(x[dwell]))
     dx = x[steady] - lh
     keep = np.abs(dx) > LH_BAND_PCT
-    dx, im, sv = dx[keep], i[steady][keep], np.sign(v_cmd[steady][keep])
+    dx, im, vc = dx[keep], i[steady][keep], v_cmd[steady][keep]
+    sv = np.sign(vc)
     n_lo, n_hi = int((dx < 0).sum()), int((dx > 0).sum())
     if n_hi < 100 or min((sv[dx > 0] > 0).sum(), (sv[dx > 0] < 0).sum()) < 20:
         raise IdentifyFailed("identify spring: too few samples moving steadily above limp-home "
                              f"in both directions ({n_hi}): the plate does not follow the ramp")
-    a = np.column_stack([dx, np.sign(dx), sv])
+    two_speeds = len(set(rates)) > 1
+    cols = [dx, np.sign(dx), sv] + ([vc] if two_speeds else [])
+    a = np.column_stack(cols)
     sol, *_ = np.linalg.lstsq(a, im, rcond=None)
     r = im - a @ sol
-    k, preload, half = (float(q) for q in sol)
+    k, preload, half = (float(q) for q in sol[:3])
+    visc = float(sol[3]) if two_speeds else None
     if not (k > 0 and preload >= 0 and half > 0):
         raise IdentifyFailed(f"identify spring: no physical fit (k {k:.4g} A/%, preload "
                              f"{preload:.4g} A, hysteresis {half:.4g} A)")
     return {"k_a_pct": k, "preload_a": preload, "limp_home_pct": lh, "half_width_a": half,
+            "viscous_a_pct_s": visc, "rates_pct_s": list(rates),
             "residual_rms_a": float(np.sqrt(np.mean(r * r))), "samples": int(keep.sum()),
             "below_lh": n_lo, "above_lh": n_hi, "dwell_samples": int(dwell.sum()),
             "span_pct": span, "plot": {"x": x[run][::5], "i": i[run][::5]}}
@@ -579,14 +596,20 @@ def identify(which: str, icfg: IdentifyConfig, progress: Progress) -> tuple[Outc
                                               "%", "spring: line search for the best fit")
             ident["hysteresis_half_width_a"] = entry(
                 fit["half_width_a"], truth["friction_fc_a"], "A",
-                f"spring: half the gap between the opening and the closing branch, against the "
-                f"plant's Fc (it holds the viscous share R v = "
-                f"{truth['viscous_a_pct_s'] * SPRING_RATE_PCT_S:.4f} A at the ramp's speed "
-                "too); not written to the calibration (stribeck measures Fc)")
+                "spring: half the gap between the opening and the closing branch at zero speed "
+                "(the ramps at two speeds separate the viscous share), against the plant's "
+                "Fc; not written to the calibration (stribeck measures Fc and Fs)")
+            if fit["viscous_a_pct_s"] is not None:
+                ident["viscous_a_pct_s"] = entry(
+                    fit["viscous_a_pct_s"], truth["viscous_a_pct_s"], "A/(%/s)",
+                    "spring: the branches' gap grows with the ramp's speed by 2 R v (R = "
+                    "a1/b); used by frf for a1")
             out.details["spring"] = {k: fit[k] for k in fit}
             progress(f"identify spring: k {fit['k_a_pct']:.5f} A/%, preload "
                      f"{fit['preload_a']:.3f} A, limp-home {fit['limp_home_pct']:.2f} %, "
-                     f"hysteresis +/- {fit['half_width_a']:.3f} A")
+                     f"hysteresis +/- {fit['half_width_a']:.3f} A"
+                     + (f", viscous {fit['viscous_a_pct_s']:.2e} A/(%/s)"
+                        if fit["viscous_a_pct_s"] is not None else ""))
         elif name == "stribeck":
             fit = fit_stribeck(tr, v, d)
             out.plots["stribeck"] = fit
@@ -609,9 +632,10 @@ def identify(which: str, icfg: IdentifyConfig, progress: Progress) -> tuple[Outc
             ident["friction_vs_pct_s"] = entry(fit["vs_pct_s"], truth["friction_vs_pct_s"],
                                                "%/s", how, resolvable=fit["vs_resolvable"],
                                                upper_bound=fit["vs_upper_bound_pct_s"])
-            ident["viscous_a_pct_s"] = entry(fit["viscous_a_pct_s"], truth["viscous_a_pct_s"],
-                                             "A/(%/s)", "stribeck: slope of friction against "
-                                             "speed (R = a1/b); used by frf for a1")
+            if "viscous_a_pct_s" not in ident:  # the spring's two speeds measure it better
+                ident["viscous_a_pct_s"] = entry(
+                    fit["viscous_a_pct_s"], truth["viscous_a_pct_s"], "A/(%/s)",
+                    "stribeck: slope of friction against speed (R = a1/b); used by frf for a1")
             progress(f"identify stribeck: Fc {fit['fc_a']:.3f} A, Fs {fit['fs_a']:.3f} A, "
                      f"vs <= {fit['vs_upper_bound_pct_s']:.2f} %/s (not resolvable: "
                      f"{not fit['vs_resolvable']}), viscous {fit['viscous_a_pct_s']:.2e} "
@@ -619,7 +643,9 @@ def identify(which: str, icfg: IdentifyConfig, progress: Progress) -> tuple[Outc
         else:
             est = frf_estimate(tr, v, d)
             k_a = float(v["ff_spring_k_a_pct"])
-            if "stribeck" in out.details:
+            if out.details.get("spring", {}).get("viscous_a_pct_s") is not None:
+                r_a, r_src = out.details["spring"]["viscous_a_pct_s"], "the spring ramps"
+            elif "stribeck" in out.details:
                 r_a, r_src = out.details["stribeck"]["viscous_a_pct_s"], "stribeck's slope"
             else:
                 r_a, r_src = float(v["gth_a1"]) / float(v["gth_b"]), "the calibration"

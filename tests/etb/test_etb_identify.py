@@ -99,7 +99,7 @@ def test_identify_that_cannot_converge_fails_in_one_line(tmp_path) -> None:
 
 @pytest.mark.parametrize("args, says", [
     (("spring", "--set", "nope=1"), "nope"),
-    (("all", "--fault", "plant-stop@5"), "identify spring: --fault"),  # spring: 3.5 s
+    (("all", "--fault", "plant-stop@9"), "identify spring: --fault"),  # spring: 5.3 s
     (("frf", "--cal", "/nonexistent.toml"), "no such calibration file"),
 ])
 def test_identify_bad_input_is_refused_before_anything_runs(tmp_path, args, says) -> None:
@@ -168,9 +168,9 @@ SECOND_PLANT = {  # friction x1.4, spring rate x1.35, preload x1.3, inertia x1.3
 def test_identify_all_on_a_second_plant(tmp_path) -> None:
     """`--plant FILE` passes through to every experiment's run and to the truth the JSON
     compares with. Friction, spring and inertia at least 30 % off the default plant (and so
-    off the nominal model the temporary servo uses): the same values within 15 %, except a1
-    (within 30 %: the viscous slope R that a1 = b R takes is biased on this heavier body,
-    +18 %, by what is left of the servo's velocity transient in the Stribeck segments)."""
+    off the nominal model the temporary servo uses): the same values within 15 %, a1 included
+    (a1 = b R with R from the spring ramps at two speeds: from the Stribeck segments it was
+    23.5 % high on this heavier body, their speed changes leaving the servo ringing)."""
     from plant_emulator.etb.params import PLANT_PARAMS, etb_params
 
     plant = tmp_path / "plant.toml"
@@ -188,6 +188,5 @@ def test_identify_all_on_a_second_plant(tmp_path) -> None:
     got = result["identified"]
     for key in WITHIN_15:
         assert got[key]["true"] == pytest.approx(truth[key])
-        limit = 30.0 if key == "gth_a1" else 15.0
-        assert abs(got[key]["error_pct"]) < limit, (key, got[key])
+        assert abs(got[key]["error_pct"]) < 15.0, (key, got[key])
     assert node_processes(str(tmp_path)) == []
