@@ -190,13 +190,22 @@ class BusLoadMeter:
         self.bits: dict[int, int] = {}
 
     def add(self, t: float, dlc: int, extended: bool = False) -> None:
-        if self.t0 is None:
-            self.t0 = t
-        elif t - self.last > self.max_gap:
-            self.max_gap = t - self.last
-        self.last = max(self.last, t)
-        k = int((t - self.t0 + self.tol) // self.window_s)
-        self.bits[k] = self.bits.get(k, 0) + frame_bits(dlc, self.worst_case, extended)
+        self.add_bits(t, frame_bits(dlc, self.worst_case, extended))
+
+    def add_bits(self, t: float, bits: int) -> None:
+        """:meth:`add` of a frame whose ``frame_bits`` the caller has (a frame log caches them
+        per length)."""
+        t0 = self.t0
+        last = self.last
+        if t0 is None:
+            self.t0 = t0 = t
+        elif t - last > self.max_gap:
+            self.max_gap = t - last
+        if t > last:  # max(last, t), the first on a tie, as max() gives it
+            self.last = t
+        k = int((t - t0 + self.tol) // self.window_s)
+        b = self.bits
+        b[k] = b.get(k, 0) + bits
         self.n += 1
 
     def result(self) -> dict[str, Any]:

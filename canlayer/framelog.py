@@ -53,15 +53,30 @@ class FrameLog:
         self.count = 0
         self.foreign = 0
         self.meter = BusLoadMeter()
+        self._costs: dict[tuple[int, bool], tuple[float, int]] = {}
+        self._heads: dict[int, str] = {}  # " channel ID#" of the common line, per id
+
+    def _cost(self, dlc: int, extended: bool) -> tuple[float, int]:
+        """(bus time s, bits for the meter) of a frame, computed once per kind into ``_costs``
+        (a frame the meter cannot count raises as ``frame_bits`` does)."""
+        c = self._costs[(dlc, extended)] = (_frame_time_s(dlc, extended),
+                                            frame_bits(dlc, self.meter.worst_case, extended))
+        return c
 
     def _stamp(self, msg: can.Message, k: int, is_rx: bool, own: bool = True) -> None:
-        own = own and (self.known_ids is None or (
-            msg.arbitration_id in self.known_ids and not msg.is_extended_id
-            and not msg.is_error_frame))
+        fid = msg.arbitration_id
+        ext = msg.is_extended_id
+        err = msg.is_error_frame
+        known = self.known_ids
+        own = own and (known is None or (fid in known and not ext and not err))
         if self.lockstep:
-            t = max(self._t_free_s, k * TICK_S)
+            t = k * TICK_S
+            t_free = self._t_free_s
+            if not t > t_free:  # max(t_free, t), the first on a tie, as max() gives it
+                t = t_free
             if own:
-                self._t_free_s = t + _frame_time_s(msg.dlc, msg.is_extended_id)
+                cost = self._costs.get((msg.dlc, ext)) or self._cost(msg.dlc, ext)
+                self._t_free_s = t + cost[0]
         else:
             t = msg.timestamp if msg.timestamp else time.time()
         msg.timestamp = t
@@ -69,19 +84,25 @@ class FrameLog:
         msg.channel = self.channel
         self.count += 1
         if own:
-            self.meter.add(t, msg.dlc, msg.is_extended_id)
+            if not self.lockstep:
+                cost = self._costs.get((msg.dlc, ext)) or self._cost(msg.dlc, ext)
+            self.meter.add_bits(t, cost[1])
         else:
             self.foreign += 1
         w = self._writer
         if w is not None:
-            if (not self._fast or msg.is_extended_id or msg.is_remote_frame
-                    or msg.is_error_frame or msg.is_fd or w.last_timestamp is None
-                    or t < w.last_timestamp):
+            last = w.last_timestamp
+            if (not self._fast or ext or err or msg.is_remote_frame or msg.is_fd
+                    or last is None or t < last):
                 w.on_message_received(msg)
             else:  # the common frame, the line CanutilsLogWriter writes, at a third of its cost
                 # (its last_timestamp is the first frame's: it clamps only stamps before that)
-                w.file.write(f"({t:f}) {self.channel} {msg.arbitration_id:03X}#"
-                             f"{msg.data.hex().upper()} {'R' if is_rx else 'T'}\n")
+                head = self._heads.get(fid)
+                if head is None:
+                    head = self._heads[fid] = f" {self.channel} {fid:03X}#"
+                # "%f" is the f-string's {t:f} (the same C conversion, 6 decimals), cheaper
+                w.file.write("(%f)%s%s%s" % (t, head, msg.data.hex().upper(),  # noqa: UP031
+                                             " R\n" if is_rx else " T\n"))
 
     def tx(self, msg: can.Message, k: int) -> None:
         if not self.lockstep:
