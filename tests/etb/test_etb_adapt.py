@@ -19,7 +19,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from firmware.common.blocks.rls import idx
+from firmware.common.blocks.rls import (
+    PHI_ONE_Q14,
+    RlsState,
+    _rls_update_2,
+    _rls_update_n,
+    idx,
+)
 from firmware.etb.adapt import (
     FC,
     GATE_HOLD,
@@ -233,3 +239,31 @@ def test_one_direction_only_does_not_wind_p_up(memory):
     assert (th[FC] + th[IC]) / 2**24 == pytest.approx(FC_A + IC_A, rel=0.02)
     if memory < 1.0:
         assert s.rls.frozen  # trace(P) reached trace_max, forgetting stopped
+
+
+P_Q30 = st.integers(-(1 << 30), 1 << 30)
+
+
+@settings(max_examples=300, deadline=None)
+@given(p_diag=st.tuples(st.integers(0, 1 << 30), st.integers(0, 1 << 30)), p01=P_Q30,
+       theta=st.tuples(st.integers(-(1 << 28), 1 << 28), st.integers(-(1 << 28), 1 << 28)),
+       phi=st.tuples(st.integers(-PHI_ONE_Q14, PHI_ONE_Q14), st.integers(-PHI_ONE_Q14,
+                                                                          PHI_ONE_Q14)),
+       y=st.integers(-(1 << 40), 1 << 40), memory=st.sampled_from([0.05, 3.0, 600.0]),
+       steps=st.integers(1, 20))
+def test_two_parameter_rls_path_is_the_generic_update(p_diag, p01, theta, phi, y, memory,
+                                                      steps):
+    """``rls_update``'s path for n == 2 gives the same integers as the generic n-parameter
+    loops, from any state in the bounds (a clamped P, any theta, phi in +-1, any y)."""
+    rp = build_calibration({"adapt_memory_s": memory, "adapt_init": "zero"}).adapt.rls
+    assert rp.n == 2
+    p00 = min(max(p_diag[0], rp.p_min_q30), rp.p_max_q30)
+    p11 = min(max(p_diag[1], rp.p_min_q30), rp.p_max_q30)
+    b = math.isqrt(p00 * p11)
+    a = RlsState(list(theta), [p00, min(max(p01, -b), b), p11])
+    g = copy.deepcopy(a)
+    for _ in range(steps):
+        _rls_update_2(rp, a, phi, y)
+        _rls_update_n(rp, g, phi, y)
+        assert (a.theta_q24, a.p_q30, a.frozen, a.updates) == \
+            (g.theta_q24, g.p_q30, g.frozen, g.updates)

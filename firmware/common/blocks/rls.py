@@ -91,6 +91,16 @@ def rls_predict(s: RlsState, phi_q14: tuple[I32, ...]) -> I64:
 
 
 def rls_update(p: RlsParams, s: RlsState, phi_q14: tuple[I32, ...], y_q24: I64) -> None:
+    """One update (see the module docstring); ``n == 2`` takes the same integers by a path
+    written out for two parameters."""
+    if p.n == 2:
+        _rls_update_2(p, s, phi_q14, y_q24)
+    else:
+        _rls_update_n(p, s, phi_q14, y_q24)
+
+
+def _rls_update_n(p: RlsParams, s: RlsState, phi_q14: tuple[I32, ...], y_q24: I64) -> None:
+    """:func:`rls_update` for any ``n``."""
     n = p.n
     pm = s.p_q30
     pphi: list[I64] = [0] * n  # P phi, Q30
@@ -119,5 +129,43 @@ def rls_update(p: RlsParams, s: RlsState, phi_q14: tuple[I32, ...], y_q24: I64) 
         for j in range(i + 1, n):
             b: I64 = isqrt(pm[idx(n, i, i)] * pm[idx(n, j, j)])
             pm[idx(n, i, j)] = sat(pm[idx(n, i, j)], -b, b)
+    if s.updates < 0x7FFFFFFF:
+        s.updates += 1
+
+
+def _rls_update_2(p: RlsParams, s: RlsState, phi_q14: tuple[I32, ...], y_q24: I64) -> None:
+    """:func:`rls_update` for ``n == 2`` (the throttle's simplified friction model), the same
+    integers without the index arithmetic and the loops: ``P`` is ``[P00, P01, P11]``."""
+    pm = s.p_q30
+    f0: I32 = phi_q14[0]
+    f1: I32 = phi_q14[1]
+    p00: I32 = pm[0]
+    p01: I32 = pm[1]
+    p11: I32 = pm[2]
+    g0: I64 = rshift_round(p00 * f0 + p01 * f1, 14)  # P phi, Q30
+    g1: I64 = rshift_round(p01 * f0 + p11 * f1, 14)
+    den: I64 = p.lambda_q30 + rshift_round(g0 * f0 + g1 * f1, 14)
+    k0: I64 = div_round(g0 << P_FRAC, den)  # Q30
+    k1: I64 = div_round(g1 << P_FRAC, den)
+    th = s.theta_q24
+    e: I64 = sat(y_q24 - rshift_round(f0 * th[0] + f1 * th[1], 14), -E_MAX_Q24, E_MAX_Q24)
+    lo, hi = p.theta_lo_q24, p.theta_hi_q24
+    th[0] = sat(th[0] + rshift_round(k0 * e, P_FRAC), lo[0], hi[0])
+    th[1] = sat(th[1] + rshift_round(k1 * e, P_FRAC), lo[1], hi[1])
+    frozen = p00 + p11 > p.trace_max_q30
+    s.frozen = frozen
+    x00: I64 = p00 - rshift_round(k0 * g0, P_FRAC)
+    x01: I64 = p01 - rshift_round(k0 * g1, P_FRAC)
+    x11: I64 = p11 - rshift_round(k1 * g1, P_FRAC)
+    if not frozen:
+        x00 = rshift_round(x00 * p.inv_lambda_q30, P_FRAC)
+        x01 = rshift_round(x01 * p.inv_lambda_q30, P_FRAC)
+        x11 = rshift_round(x11 * p.inv_lambda_q30, P_FRAC)
+    x00 = sat(x00, p.p_min_q30, p.p_max_q30)
+    x11 = sat(x11, p.p_min_q30, p.p_max_q30)
+    b: I64 = isqrt(x00 * x11)  # the off-diagonal within sqrt(P00 P11), after the clamp
+    pm[0] = x00
+    pm[1] = sat(x01, -b, b)
+    pm[2] = x11
     if s.updates < 0x7FFFFFFF:
         s.updates += 1
