@@ -73,7 +73,7 @@ class FrameLayout:
     ``fields`` are in DBC signal order; ``names`` their signal names.
     """
 
-    __slots__ = ("frame_id", "name", "length", "fields", "names")
+    __slots__ = ("frame_id", "name", "length", "fields", "names", "_pack_spec")
 
     frame_id: U32
     length: int
@@ -85,6 +85,7 @@ class FrameLayout:
         self.length = length
         self.fields = fields
         self.names = tuple(f.name for f in fields)
+        self._pack_spec = tuple((f.lo, f.hi, f.mask, f.shift) for f in fields)  # pack's reads
         if not 0 <= length <= MAX_FRAME_BYTES:
             raise ValueError(f"{name}: {length}-byte frames are not supported (0..8)")
 
@@ -106,26 +107,37 @@ class FrameLayout:
         is the sender's binding's job, see ``canlayer.com``); an out-of-width value is a bug and
         raises ``ValueError`` instead of being silently truncated.
         """
-        fields = self.fields
-        if len(values) != len(fields):
-            raise ValueError(f"{self.name}: expected {len(fields)} values {self.names}, "
+        spec = self._pack_spec
+        if len(values) != len(spec):
+            raise ValueError(f"{self.name}: expected {len(spec)} values {self.names}, "
                              f"got {len(values)}")
         word: U64 = 0
+        lo: I64
+        hi: I64
+        mask: U64  # (uint64_t) mask: the masked value is the uint64 the field is or-ed in as
         i = 0
-        for f in fields:
+        for lo, hi, mask, shift in spec:
             v = values[i]
-            if v < f.lo or v > f.hi:
-                raise ValueError(f"{self.name}.{f.name}: raw value {v} outside {f.bits}-bit "
-                                 f"range [{f.lo}, {f.hi}]")
-            word |= U64(v & f.mask) << f.shift
+            if v < lo or v > hi:
+                self._out_of_width(values)
+            word |= (v & mask) << shift
             i += 1
         return bytearray(word.to_bytes(self.length, "little"))
 
+    def _out_of_width(self, values: tuple[int, ...] | list[int]) -> None:
+        for f, v in zip(self.fields, values, strict=True):
+            if v < f.lo or v > f.hi:
+                raise ValueError(f"{self.name}.{f.name}: raw value {v} outside {f.bits}-bit "
+                                 f"range [{f.lo}, {f.hi}]")
+
     def unpack(self, data: bytes | bytearray) -> tuple[int, ...]:
         """Unpack a frame into raw ints (signal order), signed signals sign-extended."""
-        if len(data) < self.length:
-            raise ValueError(f"{self.name}: {len(data)} bytes, expected {self.length}")
-        word: U64 = int.from_bytes(data[: self.length], "little")
+        n = self.length
+        if len(data) != n:
+            if len(data) < n:
+                raise ValueError(f"{self.name}: {len(data)} bytes, expected {n}")
+            data = data[:n]
+        word: U64 = int.from_bytes(data, "little")
         out = []
         for f in self.fields:
             v: I64 = (word >> f.shift) & f.mask
