@@ -155,14 +155,14 @@ class PlantNode:
             # the sync names its tick (counter = low byte): a replayed one is stale to the ECU
             return self.tx.encode(m, self._sync_tick.values(k), counter=k & COUNTER_MASK)
         plan = self.plan
-        if plan.silent:
+        if plan.stopped_from is not None:  # plan.silent
             return None
         values = self.bench.tx_values(m.layout.name)
         if m is not self._fault_tx:
             return self.tx.encode(m, values)
         if k < plan.drop_until:
             return None
-        if plan.repeat_left > 0 or plan.repeats_at(k):
+        if plan.repeat_left > 0 or (plan.repeat_every and plan.repeats_at(k)):
             if plan.repeat_left > 0:
                 plan.repeat_left -= 1
             assert m.e2e is not None

@@ -88,6 +88,10 @@ class EtbBench:
         self.i_fric_q10 = 0
         self.friction_step = 1.0  # friction-scale's factor
         self._drift: tuple[float, float, int] | None = None  # friction-drift: (ln F, S ticks, T)
+        self._sp_k, self._sp = -1, 0.0  # the setpoint of tick _sp_k (begin_tick)
+        self._tr: dict[str, np.ndarray] | None = None  # integrate's trace columns, as last seen
+        self._cols: tuple[np.ndarray, ...] = ()
+        self._tps_memo: tuple[dict[int, float], dict[int, float]] = ({}, {})
 
     # ------------------------------------------------------------------ bus side
     def apply_fault(self, fault: Fault, k: int) -> None:
@@ -114,6 +118,7 @@ class EtbBench:
     def begin_tick(self, k: int) -> None:
         self._k = k
         self._sensors = self.plant.sample_sensors()
+        self._sp_k, self._sp = k, self.setpoints[k]  # the demand's and the trace's
 
     def tx_values(self, message: str) -> list[int]:
         v = [0] * self._n[message]
@@ -121,7 +126,8 @@ class EtbBench:
             for i, x in zip(self._i_sensors, self._sensors, strict=True):
                 v[i] = x
         elif message == "THROTTLE_DEMAND":
-            sp = round_half_up(float(self.setpoints[self._k]) * Q8)
+            sp = round_half_up(float(self._sp if self._k == self._sp_k else self.setpoints[self._k])
+                               * Q8)
             v[self._i_demand] = min(max(sp, 0), DEMAND_MAX_Q8)
         elif message == "PLANT_AUX":
             v[self._i_vbat] = self.plant.vbat_q8_raw()
@@ -148,30 +154,46 @@ class EtbBench:
         duty = self.duty_q15 / Q15
         en = bool(self.enable)
         p = self.plant
+        pp = p.params
         if self._drift is not None:
             p.friction_scale = self.friction_step * self._drift_factor(k)
         tps1, tps2, i_q10 = self._sensors
-        tr["setpoint_pct"][i] = self.setpoints[k]
-        tr["pos_pct"][i] = p.pos_pct
-        tr["vel_pct_s"][i] = p.vel_pct_s
-        tr["tps1_raw"][i] = tps1
-        tr["tps2_raw"][i] = tps2
-        tr["tps1_pct"][i] = tps_counts_to_pct(tps1, 1, p.params)
-        tr["tps2_pct"][i] = tps_counts_to_pct(tps2, 2, p.params)
-        tr["i_motor_a"][i] = p.i_a
-        tr["i_meas_a"][i] = i_q10 / Q10
-        tr["duty"][i] = duty if en else 0.0
-        tr["hbridge"][i] = 1.0 if en else 0.0
-        tr["ecu_ref_pct"][i] = self.ecu_ref_q8 / Q8
-        tr["i_ff_a"][i] = self.i_ff_q10 / Q10
-        tr["i_fric_a"][i] = self.i_fric_q10 / Q10
-        tr["stuck"][i] = 1.0 if p.stuck else 0.0
+        if tr is not self._tr:  # the writer's column arrays, in TRACE_COLUMNS order
+            self._tr = tr
+            self._cols = tuple(tr[c] for c in TRACE_COLUMNS)
+        (c_sp, c_pos, c_vel, c_tps1, c_tps2, c_tps1_pct, c_tps2_pct, c_i, c_i_meas, c_duty,
+         c_hb, c_ref, c_ff, c_fric, c_stuck, c_fc, c_ic, c_tp, c_fc_true, c_fs_true,
+         c_pre_true) = self._cols
+        c_sp[i] = self._sp if k == self._sp_k else self.setpoints[k]
+        travel = pp.travel_rad
+        c_pos[i] = p.pos_rad / travel * 100.0  # p.pos_pct, p.vel_pct_s
+        c_vel[i] = p.vel_rad_s / travel * 100.0
+        c_tps1[i] = tps1
+        c_tps2[i] = tps2
+        c_tps1_pct[i] = self._tps_pct(tps1, 1)
+        c_tps2_pct[i] = self._tps_pct(tps2, 2)
+        c_i[i] = p.i_a
+        c_i_meas[i] = i_q10 / Q10
+        c_duty[i] = duty if en else 0.0
+        c_hb[i] = 1.0 if en else 0.0
+        c_ref[i] = self.ecu_ref_q8 / Q8
+        c_ff[i] = self.i_ff_q10 / Q10
+        c_fric[i] = self.i_fric_q10 / Q10
+        c_stuck[i] = 1.0 if p.vel_rad_s == 0.0 else 0.0  # p.stuck
         fc, ic, tp = self.adapt_raw
-        tr["fc_est_a"][i] = fc / Q10
-        tr["ic_est_a"][i] = ic / Q10
-        tr["trace_p"][i] = tp / Q14
-        km = p.params.km
-        tr["fc_true_a"][i] = p.coulomb_now / km
-        tr["fs_true_a"][i] = p.static_now / km
-        tr["preload_true_a"][i] = p.preload_now / km
+        c_fc[i] = fc / Q10
+        c_ic[i] = ic / Q10
+        c_tp[i] = tp / Q14
+        km = pp.km  # p.coulomb_now, p.static_now, p.preload_now over Km
+        c_fc_true[i] = pp.coulomb * p.friction_scale / km
+        c_fs_true[i] = pp.static * p.friction_scale / km
+        c_pre_true[i] = pp.spring_preload * p.preload_scale / km
         p.step_tick(duty, en)
+
+    def _tps_pct(self, raw: int, sensor: int) -> float:
+        """``tps_counts_to_pct`` of the plant's parameters, kept per count (a count repeats)."""
+        memo = self._tps_memo[sensor - 1]
+        pct = memo.get(raw)
+        if pct is None:
+            pct = memo[raw] = tps_counts_to_pct(raw, sensor, self.plant.params)
+        return pct

@@ -183,6 +183,7 @@ class EtbPlant:
         tc, dts, inv_vs, ts, vbat, vfree = (c.coulomb * fs, c.static_minus_coulomb * fs,
                                             c.inv_stribeck_vel, c.static * fs, c.v_bat,
                                             c.v_freewheel)
+        exp = math.exp
         th = self.pos_rad
         w = self.vel_rad_s
         i = self.i_a
@@ -226,7 +227,7 @@ class EtbPlant:
             else:
                 x = w * inv_vs
                 x2 = x * x
-                fric = (tc + dts * math.exp(-x2) if x2 < 40.0 else tc) + notch
+                fric = (tc + dts * exp(-x2) if x2 < 40.0 else tc) + notch
                 ws = w + (tau - b * w) * hj
                 fh = fric * hj
                 if -fh <= ws <= fh:
