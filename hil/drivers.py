@@ -32,6 +32,7 @@ whenever it waits for the ECU (``peer``), so a tick costs no thread switch.
 from __future__ import annotations
 
 import gc
+import os
 import threading
 import time
 from collections import deque
@@ -58,6 +59,10 @@ RECV_SLICE_S = 0.1  # waits are cut in slices so that a stop request is seen qui
 # much again on this host (measured by `hil bench`: transport and scheduling took 160 us of a
 # 240 us tick with blocking waits). Not on `virtual`: a lockstep run has both nodes in one thread
 # (it never waits for the other), and two polling threads would pass the GIL only every 5 ms.
+# Each empty poll yields the CPU (sched_yield: at once back when nothing else is runnable on
+# the core, so an idle host pays one cheap system call a poll): on a loaded host the poller no
+# longer holds a core the peer (or its wake-up) needs; 10 s of `track` on `unix` at load 3.2
+# from other users went from 1.3-1.9 x to 4.5-5.7 x realtime (3 runs each, interleaved).
 LOCKSTEP_POLL_NS = 300_000
 # Sleep-then-spin: sleep until SPIN_NS_* before a deadline, then spin to it. The margin should
 # cover the sleep's usual lateness, no more (a spinning core is taken from everyone else).
@@ -557,6 +562,7 @@ def _recv_polling(bus: can.BusABC, timeout_s: float, poll_ns: int) -> can.Messag
             msg = bus.recv(timeout=0.0)
             if msg is not None or time.perf_counter_ns() >= end:
                 break
+            os.sched_yield()
         if msg is not None:
             return msg
     return bus.recv(timeout=timeout_s)
