@@ -33,6 +33,7 @@ from canlayer import checked
 from canlayer.com import AttrBinding, ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError, MessageSpec, SyncTick
 from canlayer.e2e import E2E_OK, E2ERxState, e2e_check
+from canlayer.message import data_frame
 from canlayer.params import ParamSet
 from canlayer.rxaudit import ConflictLog
 from canlayer.timebase import TICK_US
@@ -215,8 +216,7 @@ class EcuNode:
             return []
         self.executive.tick()
         self.conflicts.poll(self.executive.tick_count - 1)
-        return [can.Message(arbitration_id=fid, data=data, is_extended_id=False)
-                for fid, data in self.tx.out]
+        return [data_frame(fid, data) for fid, data in self.tx.out]
 
     def report(self) -> dict:
         """What the run's metrics need from the ECU, as JSON-ready values."""

@@ -32,6 +32,7 @@ import numpy as np
 from canlayer.com import ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError, SyncTick
 from canlayer.e2e import COUNTER_MASK
+from canlayer.message import data_frame
 from canlayer.params import CalibrationError, ParamSet, Value
 from canlayer.rxaudit import ConflictLog
 from plant_emulator.faults import Fault, FaultPlan
@@ -186,8 +187,7 @@ class PlantNode:
                 continue
             data = self._frame(m, k)
             if data is not None:
-                out.append(can.Message(arbitration_id=m.layout.frame_id, data=data,
-                                       is_extended_id=False))
+                out.append(data_frame(m.layout.frame_id, data))
         self.sent += len(out)
         return out
 

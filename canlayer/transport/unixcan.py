@@ -42,6 +42,7 @@ import weakref
 from typing import Any
 
 import can
+from can.bus import LOG as BUS_LOG
 from can.typechecking import AutoDetectedConfig, CanFilters
 
 LOG = logging.getLogger(__name__)
@@ -57,9 +58,16 @@ _MAGIC = 0xC5
 _WIRE = struct.Struct("<BBBBI64s")
 _WIRE_SIZE = _WIRE.size
 _pack = _WIRE.pack
-_unpack_from = _WIRE.unpack_from
+_HEAD = struct.Struct("<BBBBI")  # the record without its data bytes
+_HEAD_SIZE = _HEAD.size
+_DATA_BYTES = _WIRE_SIZE - _HEAD_SIZE
+_unpack_head_from = _HEAD.unpack_from
 
 _F_EXT, _F_RTR, _F_ERR, _F_FD, _F_BRS, _F_ESI = 1, 2, 4, 8, 16, 32
+_F_ALL = 63
+#: flags -> (extended, remote, error, fd, bitrate switch, error state indicator)
+_FLAG_BITS = tuple(tuple(bool(f & bit) for bit in (_F_EXT, _F_RTR, _F_ERR, _F_FD, _F_BRS, _F_ESI))
+                   for f in range(_F_ALL + 1))
 #: :meth:`UnixCanBus.send_burst` puts up to this many frames in one datagram (records back to
 #: back, in order): one system call and one wake-up of each member instead of one per frame.
 MAX_BURST_FRAMES = 16
@@ -565,29 +573,31 @@ class UnixCanBus(can.BusABC):
         if n == 0 or n % _WIRE_SIZE or n > _WIRE_SIZE * MAX_BURST_FRAMES:
             return
         buf = self._rxbuf
-        if buf[0] != _MAGIC or (n > _WIRE_SIZE
-                                and any(buf[i] != _MAGIC for i in range(0, n, _WIRE_SIZE))):
+        if buf[0:n:_WIRE_SIZE].count(_MAGIC) != n // _WIRE_SIZE:  # every record's magic byte
             return
         t = time.time()
+        channel = self.channel
         for i in range(0, n, _WIRE_SIZE):
-            out.append(self._message(t, *_unpack_from(buf, i)))
+            _magic, flags, dlc, length, arb_id = _unpack_head_from(buf, i)
+            ext, rtr, err, fd, brs, esi = _FLAG_BITS[flags & _F_ALL]
+            start = i + _HEAD_SIZE
+            # can.Message by position (canlayer.message.MESSAGE_PARAMS): the data a bytearray
+            # of at most the record's 64 bytes, taken as it is
+            out.append(can.Message(t, arb_id, ext, rtr, err, channel, dlc,
+                                   buf[start:start + min(length, _DATA_BYTES)], fd, True, brs,
+                                   esi, False))
 
-    def _message(self, t: float, magic: int, flags: int, dlc: int, length: int, arb_id: int,
-                 data: bytes) -> can.Message:
-        return can.Message(
-            timestamp=t,
-            arbitration_id=arb_id,
-            is_extended_id=bool(flags & _F_EXT),
-            is_remote_frame=bool(flags & _F_RTR),
-            is_error_frame=bool(flags & _F_ERR),
-            channel=self.channel,
-            dlc=dlc,
-            data=data[:length],
-            is_fd=bool(flags & _F_FD),
-            bitrate_switch=bool(flags & _F_BRS),
-            error_state_indicator=bool(flags & _F_ESI),
-            check=False,
-        )
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """``BusABC.recv``; a non-blocking one (``timeout=0``, a lockstep poll) without its two
+        clock reads: the frame there now or None at once (None also when the frame does not
+        pass the filters, as ``BusABC.recv(0)`` gives it)."""
+        if timeout is None or timeout > 0:
+            return super().recv(timeout)
+        msg, already_filtered = self._recv_internal(0)
+        if msg is not None and (already_filtered or self._matches_filters(msg)):
+            BUS_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
+            return msg
+        return None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         """Return the next frame (local deque first, then the socket); BusABC does filtering."""

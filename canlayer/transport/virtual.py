@@ -68,13 +68,11 @@ class VirtualBus(_PythonCanVirtualBus):
         for bus_queue in self.channel:
             if bus_queue is own and not self.receive_own_messages:
                 continue
-            copy = Message(timestamp=timestamp, arbitration_id=msg.arbitration_id,
-                           is_extended_id=msg.is_extended_id,
-                           is_remote_frame=msg.is_remote_frame,
-                           is_error_frame=msg.is_error_frame, channel=self.channel_id,
-                           dlc=msg.dlc, data=bytearray(msg.data), is_fd=msg.is_fd,
-                           is_rx=bus_queue is not own, bitrate_switch=msg.bitrate_switch,
-                           error_state_indicator=msg.error_state_indicator)
+            # by position (canlayer.message.MESSAGE_PARAMS): half the cost of by keyword
+            copy = Message(timestamp, msg.arbitration_id, msg.is_extended_id,
+                           msg.is_remote_frame, msg.is_error_frame, self.channel_id, msg.dlc,
+                           bytearray(msg.data), msg.is_fd, bus_queue is not own,
+                           msg.bitrate_switch, msg.error_state_indicator)
             try:
                 bus_queue.put(copy, block=True, timeout=timeout)
             except queue.Full:

@@ -796,3 +796,17 @@ def test_open_bus_and_errors() -> None:
     assert "\n" not in str(info.value)
     with pytest.raises(TransportError, match="invalid channel"):
         open_bus("unixcan", "a/b")
+
+
+def test_message_parameter_order_is_python_cans():
+    """The per-frame paths build ``can.Message`` by position (``canlayer.message``): the order
+    they use must be the installed python-can's, and the frame the one the keywords give."""
+    import inspect
+
+    from canlayer.message import MESSAGE_PARAMS, data_frame
+
+    assert tuple(inspect.signature(can.Message.__init__).parameters)[1:] == MESSAGE_PARAMS
+    a = data_frame(0x123, bytearray(b"\x01\x02"))
+    b = can.Message(arbitration_id=0x123, data=bytearray(b"\x01\x02"), is_extended_id=False)
+    assert all(getattr(a, f) == getattr(b, f) for f in MESSAGE_PARAMS if f != "check")
+    assert type(a.data) is bytearray and a.dlc == 2 and a.is_rx
