@@ -105,7 +105,15 @@ def mul_q(a: I32, b: I32, shift: int, bits: int = 32) -> I64:
     The product of two 32-bit values is formed exactly in 64 bits (a ``SMULL`` on the target)
     before the shift, so the only error is the final rounding: at most 1/2 LSB.
     """
-    return sat_bits(rshift_round(a * b, shift), bits)
+    r: I64 = rshift_round(a * b, shift)
+    lo: I64
+    hi: I64
+    lo, hi = SIGNED_LIMITS[bits]  # sat_bits(r, bits), without a second call per product
+    if r < lo:
+        return lo
+    if r > hi:
+        return hi
+    return r
 
 
 def div_round(num: I64, den: I64, bits: int = 32) -> I64:
@@ -128,7 +136,12 @@ def div_round(num: I64, den: I64, bits: int = 32) -> I64:
     r: I64 = num % den  # 0 <= r < den: no q * den, which could leave I64 near its ends
     if r + r >= den:
         q += 1
-    return sat_bits(q, bits)
+    lo, hi = SIGNED_LIMITS[bits]  # sat_bits(q, bits)
+    if q < lo:
+        return lo
+    if q > hi:
+        return hi
+    return q
 
 
 def sign(x: I64) -> int:

@@ -141,6 +141,9 @@ class EtbApp:
         self._i_cur = self._sensors.slot("i_motor_a_q10")
         self._i_dem = self._demand.slot("demand_pct_q8")
         self._i_vbat = self._aux.slot("vbat_v_q8")
+        # the messages without which the ECU cannot run: (box, timeout DTC, E2E DTC)
+        self._supervised = ((self._sensors, DTC_SENSOR_TIMEOUT, DTC_SENSOR_E2E),
+                            (self._demand, DTC_DEMAND_TIMEOUT, DTC_DEMAND_E2E))
         self.dtc = DtcMemory()
         # block states
         self.s_tps = DualSensorState()
@@ -248,8 +251,7 @@ class EtbApp:
         """Timeouts and E2E validity (COM's error bucket) of the received messages; False when
         the sensors or the demand cannot be used."""
         ok = True
-        for box, bit, e2e_bit in ((self._sensors, DTC_SENSOR_TIMEOUT, DTC_SENSOR_E2E),
-                                  (self._demand, DTC_DEMAND_TIMEOUT, DTC_DEMAND_E2E)):
+        for box, bit, e2e_bit in self._supervised:
             if box.timed_out:
                 ok = False
                 if box.last_ok_tick >= 0:  # a timeout, not the start-up wait for a first frame
