@@ -32,6 +32,7 @@ import numpy as np
 from canlayer.com import ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError, SyncTick
 from canlayer.e2e import COUNTER_MASK
+from canlayer.message import data_frame
 from canlayer.params import CalibrationError, ParamSet, Value
 from canlayer.rxaudit import ConflictLog
 from plant_emulator.faults import Fault, FaultPlan
@@ -155,14 +156,14 @@ class PlantNode:
             # the sync names its tick (counter = low byte): a replayed one is stale to the ECU
             return self.tx.encode(m, self._sync_tick.values(k), counter=k & COUNTER_MASK)
         plan = self.plan
-        if plan.silent:
+        if plan.stopped_from is not None:  # plan.silent
             return None
         values = self.bench.tx_values(m.layout.name)
         if m is not self._fault_tx:
             return self.tx.encode(m, values)
         if k < plan.drop_until:
             return None
-        if plan.repeat_left > 0 or plan.repeats_at(k):
+        if plan.repeat_left > 0 or (plan.repeat_every and plan.repeats_at(k)):
             if plan.repeat_left > 0:
                 plan.repeat_left -= 1
             assert m.e2e is not None
@@ -186,8 +187,7 @@ class PlantNode:
                 continue
             data = self._frame(m, k)
             if data is not None:
-                out.append(can.Message(arbitration_id=m.layout.frame_id, data=data,
-                                       is_extended_id=False))
+                out.append(data_frame(m.layout.frame_id, data))
         self.sent += len(out)
         return out
 
