@@ -105,12 +105,43 @@ def _interrupt(signum, frame):  # type: ignore[no-untyped-def]
     raise KeyboardInterrupt  # SIGTERM before a run has its own handlers: the same as Ctrl-C
 
 
+# What a command imports before it starts anything (most of the start-up time: cantools,
+# python-can, numpy, the targets).
+STARTUP_MODULES = ("hil.targets", "hil.config", "hil.runner", "hil.calfile", "hil.identify",
+                   "hil.etb.identify")
+
+
+def _import_startup_modules() -> None:
+    """Import :data:`STARTUP_MODULES` with SIGINT and SIGTERM held, and deliver a signal that
+    came meanwhile once they are in (it then raises the KeyboardInterrupt :func:`main`
+    handles). Why: a KeyboardInterrupt raised while C code runs an import can come out as
+    another exception: CPython turned one inside ssl's ``from _ssl import RAND_egd`` (an
+    ImportError on its way) into ``TypeError: expected a message argument``, a traceback
+    instead of exit status 130. No child exists yet, so none inherits the held mask."""
+    import importlib
+
+    held = {signal.SIGINT, signal.SIGTERM}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        for name in STARTUP_MODULES:
+            importlib.import_module(name)
+        from hil.targets import TargetError, registry
+
+        try:
+            registry()  # imports the target modules ($HIL_TARGETS too)
+        except TargetError:
+            pass  # said again, in one line, by _main
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Exit status: 0 done; 1 the run started but failed; 2 bad input; 130 interrupted
     (SIGINT or SIGTERM, at any moment from here on: before this line runs, while the Python
     interpreter itself starts, Python's own defaults apply)."""
     signal.signal(signal.SIGTERM, _interrupt)
     try:
+        _import_startup_modules()
         status = _main(argv)
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
