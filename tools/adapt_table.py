@@ -27,14 +27,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from hil.etb.adapt_metrics import adapt_metrics  # noqa: E402
 from hil.inprocess import build, run_loop  # noqa: E402
 from hil.targets import get_target  # noqa: E402
 from plant_emulator.faults import parse_fault  # noqa: E402
+from plant_emulator.trace import ArrayTrace  # noqa: E402
 
 TARGET = get_target("etb")
 SEED = 3
-BAND = 0.10
-PAIRS = (("Fc", "fc_est_a", "fc_true_a"), ("Ic", "ic_est_a", "preload_true_a"))
+NAMES = ("fc", "ic")  # adapt_metrics' estimates: Coulomb friction, preload
 ZERO = (("sine", 30.0), ("staircase", 40.0), ("track", 60.0))
 FAULT_AT_S = 20.0
 WEAR = (("friction-scale:1.5", 60.0), ("preload-scale:1.5", 60.0),
@@ -48,14 +49,12 @@ def simulate(profile: str, duration_s: float, sets: dict, faults: list[str]) -> 
     return plant.truncated_trace()
 
 
-def converged_after(tr: dict, est: str, true: str, t0_s: float) -> float | None:
-    """Seconds after ``t0_s`` from which ``est`` stays within BAND of ``true``; None: never."""
-    sel = tr["t_ms"] >= t0_s * 1000
-    bad = np.abs(tr[est][sel] - tr[true][sel]) > BAND * np.abs(tr[true][sel])
-    if bad[-1]:
-        return None
-    idx = np.flatnonzero(bad)
-    return float(tr["t_ms"][sel][idx[-1] + 1]) / 1000 - t0_s if idx.size else 0.0
+def converged_after(tr: dict, t0_s: float) -> list[float | None]:
+    """Per estimate, seconds after ``t0_s`` from which it stays within 10 % of the true value
+    (``metrics.json``'s ``adapt_*_converged_s``, counted from ``t0_s``); None: never."""
+    m = adapt_metrics(ArrayTrace(tr), {"adapt_enable": 1})
+    conv = [m[f"adapt_{n}_converged_s"] for n in NAMES]
+    return [None if c is None else max(0.0, c - t0_s) for c in conv]
 
 
 def rms(tr: dict, a_s: float, b_s: float) -> float:
@@ -73,7 +72,7 @@ def zero_row(args: tuple[str, float, float]) -> str:
     profile, duration, from_s = args
     ad = simulate(profile, duration, {"friction_mode": "adaptive", "adapt_init": "zero"}, [])
     tru = simulate(profile, duration, {"friction_mode": "stribeck"}, [])
-    conv = [converged_after(ad, e, t, 0.0) for _, e, t in PAIRS]
+    conv = converged_after(ad, 0.0)
     ra, rt = rms(ad, from_s, duration), rms(tru, from_s, duration)
     return (f"| {profile} {duration:g} s | {_fmt(conv[0])} | {_fmt(conv[1])} | {ra:.3f} | "
             f"{rt:.3f} | {ra / rt:.3f} |")
@@ -89,7 +88,7 @@ def wear_row(args: tuple[str, float]) -> str:
         after = rms(tr, duration - 10, duration)
         cells.append((before, after))
         if mode == "adaptive":
-            conv = [converged_after(tr, e, t, FAULT_AT_S) for _, e, t in PAIRS]
+            conv = converged_after(tr, FAULT_AT_S)
     (ab, aa), (fb, fa) = cells
     return (f"| {spec}, sine {duration:g} s | {_fmt(conv[0])} | {_fmt(conv[1])} | "
             f"{ab:.3f} -> {aa:.3f} ({aa / ab:.2f}) | {fb:.3f} -> {fa:.3f} ({fa / fb:.2f}) |")
