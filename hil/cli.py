@@ -203,20 +203,16 @@ def _main(argv: list[str] | None) -> int:
     bd.add_argument("--duty-max", type=float, default=0.9)
     bl = sub.add_parser("busload", help="bus load of a target's DBCs at 1 Mbit/s")
     bl.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
-    pp = sub.add_parser("params", help="list a target's calibration parameters, by group")
-    pp.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
-    pp.add_argument("--toml", action="store_true",
-                    help="print the full default calibration as a TOML file (for --cal)")
-    pp.add_argument("--json", action="store_true",
-                    help="print them as a JSON list (name, kind, default, unit, lo, hi, "
-                         "choices, group, doc)")
-    ppl = sub.add_parser("plant-params", help="list a target's plant parameters, by group")
-    ppl.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
-    ppl.add_argument("--toml", action="store_true",
-                     help="print the full default plant as a TOML file (for hil run --plant)")
-    ppl.add_argument("--json", action="store_true",
-                     help="print them as a JSON list (name, kind, default, unit, lo, hi, "
-                          "choices, group, doc)")
+    for cmd, what, toml_help in (
+            ("params", "calibration", "the full default calibration as a TOML file (for --cal)"),
+            ("plant-params", "plant", "the full default plant as a TOML file (for hil run "
+                                      "--plant)")):
+        pp = sub.add_parser(cmd, help=f"list a target's {what} parameters, by group")
+        pp.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
+        pp.add_argument("--toml", action="store_true", help=f"print {toml_help}")
+        pp.add_argument("--json", action="store_true",
+                        help="print them as a JSON list (name, kind, default, unit, lo, hi, "
+                             "choices, group, doc)")
     args = parser.parse_args(argv)
     try:
         return _dispatch(args, targets)
