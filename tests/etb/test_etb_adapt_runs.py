@@ -15,9 +15,10 @@ IC_TRUE = DEFAULT_ETB.spring_preload / DEFAULT_ETB.km
 FROM_S = 4.0  # RMS compared after the estimates have converged (about 2 s on every profile)
 
 
-def rms_from(trace, t_s: float) -> float:
+def rms_window(trace, a_s: float, b_s: float = float("inf")) -> float:
+    """RMS tracking error [%] of the ticks in [a_s, b_s)."""
     t = trace["t_ms"]
-    sel = t >= t_s * 1000
+    sel = (t >= a_s * 1000) & (t < b_s * 1000)
     e = trace["setpoint_pct"][sel] - trace["pos_pct"][sel]
     return float(np.sqrt(np.mean(e * e)))
 
@@ -40,7 +41,7 @@ def test_adaptive_from_zero_converges_and_tracks_like_the_true_parameters(
         conv = ma[f"adapt_{name}_converged_s"]
         assert conv is not None and conv <= (bound_s or FROM_S), (name, conv)
         assert abs(ma[f"adapt_{name}_error_pct"]) < 10.0
-    assert rms_from(ta, FROM_S) <= 1.1 * rms_from(tt, FROM_S)
+    assert rms_window(ta, FROM_S) <= 1.1 * rms_window(tt, FROM_S)
     assert ma["final_state"] == "RUN"
 
 
@@ -77,9 +78,3 @@ def test_more_friction_is_relearned_and_the_fixed_compensator_is_left_behind(tmp
     assert ratio(ta) <= 1.2
     assert ratio(tf) >= 2.0
 
-
-def rms_window(trace, a_s: float, b_s: float) -> float:
-    t = trace["t_ms"]
-    sel = (t >= a_s * 1000) & (t < b_s * 1000)
-    e = trace["setpoint_pct"][sel] - trace["pos_pct"][sel]
-    return float(np.sqrt(np.mean(e * e)))
