@@ -77,4 +77,3 @@ def test_more_friction_is_relearned_and_the_fixed_compensator_is_left_behind(tmp
 
     assert ratio(ta) <= 1.2
     assert ratio(tf) >= 2.0
-
