@@ -33,10 +33,9 @@ from firmware.common.blocks.friction import (
 from firmware.common.blocks.pid import PidState, pid_hand_over, pid_step
 from firmware.common.blocks.shaper import ShaperState, shaper_reset, shaper_step
 from firmware.common.blocks.velocity import VelocityState, velocity_step
-from firmware.common.dtc import DtcMemory
-from firmware.common.executive import FAIL_WATCHDOG
+from firmware.common.ecu_app import E2E_REASON, EcuApp, Supervised
 from firmware.common.fixedpoint import add_sat, sat
-from firmware.common.states import STATE_INIT, STATE_LIMP, STATE_RUN
+from firmware.common.states import STATE_RUN
 from firmware.etb.adapt import adapt_init, adapt_step, estimates_q10, trace_p_q14
 from firmware.etb.blocks import (
     DS_IMPLAUSIBLE,
@@ -63,8 +62,6 @@ DTC_INTERNAL = 7
 DTC_SENSOR_E2E = 8
 DTC_DEMAND_E2E = 9
 DTC_AUX_E2E = 10
-_E2E_REASON = ("frames keep failing the E2E check (bad CRC, repeated or out-of-sequence "
-               "counter): the error bucket reached E2E_ERR_LIMIT")
 DTC_INFO: dict[int, tuple[str, str, str]] = {
     DTC_TPS1_RANGE: ("TPS1_RANGE", "TPS1 count outside the valid band (short or open)", "count"),
     DTC_TPS2_RANGE: ("TPS2_RANGE", "TPS2 count outside the valid band (short or open)", "count"),
@@ -80,11 +77,11 @@ DTC_INFO: dict[int, tuple[str, str, str]] = {
     DTC_AUX_TIMEOUT: ("AUX_TIMEOUT", "no valid PLANT_AUX frame for rx_timeout_periods", "ms"),
     DTC_WATCHDOG: ("WATCHDOG", "base task did not complete (software watchdog)", "-"),
     DTC_INTERNAL: ("INTERNAL_ERROR", "a task raised; safe state forced", "-"),
-    DTC_SENSOR_E2E: ("SENSOR_E2E", f"ETB_SENSORS {_E2E_REASON}",
+    DTC_SENSOR_E2E: ("SENSOR_E2E", f"ETB_SENSORS {E2E_REASON}",
                      "frames rejected (ETB_SENSORS, since start)"),
-    DTC_DEMAND_E2E: ("DEMAND_E2E", f"THROTTLE_DEMAND {_E2E_REASON}",
+    DTC_DEMAND_E2E: ("DEMAND_E2E", f"THROTTLE_DEMAND {E2E_REASON}",
                      "frames rejected (THROTTLE_DEMAND, since start)"),
-    DTC_AUX_E2E: ("AUX_E2E", f"PLANT_AUX {_E2E_REASON}",
+    DTC_AUX_E2E: ("AUX_E2E", f"PLANT_AUX {E2E_REASON}",
                   "frames rejected (PLANT_AUX, since start)"),
 }
 
@@ -93,22 +90,22 @@ DTC_INFO: dict[int, tuple[str, str, str]] = {
 # engaging.
 LIMP_DTC_MASK = 0xFFFF & ~(1 << DTC_AUX_TIMEOUT) & ~(1 << DTC_AUX_E2E)
 
-RX_REJECTED_MAX = 0xFFFF  # ETB_DIAG.RejectedFrames is 16 bits, RxTimeouts 8 bits: saturate
-RX_TIMEOUTS_MAX = 0xFF
 VBAT_DEFAULT_Q8 = 14 * 256  # used until the first PLANT_AUX frame (rusEFI's nominal 14 V)
 DEMAND_MAX_Q8 = 100 * 256  # 100 % of travel
 
 
-class EtbApp:
-    """The ETB application, built on the node's COM receive (``com_rx``).
+class EtbApp(EcuApp):
+    """The ETB application, built on the node's COM receive (``com_rx``); supervision, DTCs
+    and the INIT/RUN/LIMP machine are the shared ones (``firmware.common.ecu_app``).
 
     The RAM variables below carry their declared widths (the width-checked mode enforces them on
     every store): positions, setpoint and reference are I16 Q8 % (-128 .. 128 %), currents I32
     Q10 A (saturated to the current limit), duty I16 Q15.
     """
 
-    ecu_state: U8
-    limp_tick: I32
+    limp_dtc_mask = LIMP_DTC_MASK
+    dtc_watchdog = DTC_WATCHDOG
+    dtc_internal = DTC_INTERNAL
     pos_pct_q8: I16
     pos1_pct_q8: I16
     pos2_pct_q8: I16
@@ -121,7 +118,6 @@ class EtbApp:
     i_fric_a_q10: I32
     duty_q15: I16
     hbridge_enable: U8
-    valid_ticks: I32
     sat_dir: I32
     s_v_plan: I64
     fc_est_a_q10: I32
@@ -131,8 +127,6 @@ class EtbApp:
 
     def __init__(self, cal: EtbCal, com_rx: ComRx) -> None:
         self.cal = cal
-        self.com = com_rx
-        self.exec_kick = lambda: None  # set by the executive wiring (firmware.node)
         self._sensors = com_rx["ETB_SENSORS"]
         self._demand = com_rx["THROTTLE_DEMAND"]
         self._aux = com_rx["PLANT_AUX"]
@@ -141,10 +135,11 @@ class EtbApp:
         self._i_cur = self._sensors.slot("i_motor_a_q10")
         self._i_dem = self._demand.slot("demand_pct_q8")
         self._i_vbat = self._aux.slot("vbat_v_q8")
-        # the messages without which the ECU cannot run: (box, timeout DTC, E2E DTC)
-        self._supervised = ((self._sensors, DTC_SENSOR_TIMEOUT, DTC_SENSOR_E2E),
-                            (self._demand, DTC_DEMAND_TIMEOUT, DTC_DEMAND_E2E))
-        self.dtc = DtcMemory()
+        # the sensors and the demand are required; a stale battery voltage only falls back
+        self._init_base(com_rx, (
+            Supervised(self._sensors, DTC_SENSOR_TIMEOUT, DTC_SENSOR_E2E, True),
+            Supervised(self._demand, DTC_DEMAND_TIMEOUT, DTC_DEMAND_E2E, True),
+            Supervised(self._aux, DTC_AUX_TIMEOUT, DTC_AUX_E2E, False)))
         # block states
         self.s_tps = DualSensorState()
         self.s_vel_d = VelocityState()
@@ -157,10 +152,7 @@ class EtbApp:
         self.fc_est_a_q10, self.ic_est_a_q10, self.fs_est_a_q10 = estimates_q10(self.s_adapt)
         self.preload_used_q10 = self.ic_est_a_q10
         self.sat_dir = 0
-        self.valid_ticks = 0
         # RAM outputs / measurements (transmitted through the signal map, and reported)
-        self.ecu_state = STATE_INIT
-        self.limp_tick = -1
         self.pos_pct_q8 = 0
         self.pos1_pct_q8 = 0
         self.pos2_pct_q8 = 0
@@ -179,20 +171,7 @@ class EtbApp:
         self.com.process(tick)
         inputs_ok = self._supervise_rx(tick)
         sensors_ok = inputs_ok and self._read_sensors(tick)
-        if self.ecu_state == STATE_INIT:
-            if self.dtc.mask & LIMP_DTC_MASK:
-                # A fault found before the first engagement is a fault: show LIMP, not INIT.
-                self._enter_limp(tick)
-            else:
-                if not sensors_ok:
-                    self.valid_ticks = 0
-                elif self.valid_ticks < self.cal.init_valid_ticks:
-                    self.valid_ticks += 1
-                if self.valid_ticks >= self.cal.init_valid_ticks and self.dtc.mask == 0:
-                    self._engage()
-                    self.ecu_state = STATE_RUN
-        elif self.ecu_state == STATE_RUN and not sensors_ok:
-            self._enter_limp(tick)
+        self._state_step(tick, sensors_ok, self.cal.init_valid_ticks)
         if sensors_ok:
             self._adapt()
         if self.ecu_state == STATE_RUN:
@@ -212,28 +191,7 @@ class EtbApp:
     def task_100ms(self, tick: int) -> None:
         return None
 
-    def fail_safe(self, tick: int, reason: int) -> None:
-        self.dtc.set(DTC_WATCHDOG if reason == FAIL_WATCHDOG else DTC_INTERNAL, tick, 0)
-        self._enter_limp(tick)
-        self._outputs_off()
-
     # ------------------------------------------------------------------ diagnostics (TX)
-    @property
-    def dtc_mask(self) -> int:
-        return self.dtc.mask
-
-    @property
-    def n_rx_rejected(self) -> U16:
-        """E2E rejections of every received message, saturated to the signal's 16 bits."""
-        n: I64 = self.com.rejected()
-        return n if n < RX_REJECTED_MAX else RX_REJECTED_MAX
-
-    @property
-    def n_rx_timeouts(self) -> U8:
-        """Receive timeouts of every received message, saturated to the signal's 8 bits."""
-        n: I64 = self.com.timeouts()
-        return n if n < RX_TIMEOUTS_MAX else RX_TIMEOUTS_MAX
-
     @property
     def trace_p_q14(self) -> I32:
         """trace(P) of the friction estimator, Q14 (ETB_ADAPT.AdaptTraceP)."""
@@ -246,25 +204,6 @@ class EtbApp:
         adapt_step(self.cal.adapt, self.s_adapt, self.pos_pct_q8, self.i_meas_a_q10,
                    self._sensors.fresh, self.ecu_state == STATE_RUN, self.sat_dir != 0)
         self.fc_est_a_q10, self.ic_est_a_q10, self.fs_est_a_q10 = estimates_q10(self.s_adapt)
-
-    def _supervise_rx(self, tick: int) -> bool:
-        """Timeouts and E2E validity (COM's error bucket) of the received messages; False when
-        the sensors or the demand cannot be used."""
-        ok = True
-        for box, bit, e2e_bit in self._supervised:
-            if box.timed_out:
-                ok = False
-                if box.last_ok_tick >= 0:  # a timeout, not the start-up wait for a first frame
-                    self.dtc.set(bit, tick, tick - box.last_ok_tick)
-            if box.invalid:
-                ok = False
-                self.dtc.set(e2e_bit, tick, box.e2e_state.rejected())
-        aux = self._aux
-        if aux.timed_out and aux.last_ok_tick >= 0:
-            self.dtc.set(DTC_AUX_TIMEOUT, tick, tick - aux.last_ok_tick)
-        if aux.invalid:
-            self.dtc.set(DTC_AUX_E2E, tick, aux.e2e_state.rejected())
-        return ok
 
     def _read_sensors(self, tick: int) -> bool:
         v = self._sensors.values
@@ -293,11 +232,6 @@ class EtbApp:
         current_pi_reset(self.s_cur)
         self.preload_used_q10 = self.ic_est_a_q10
         self.sat_dir = 0
-
-    def _enter_limp(self, tick: int) -> None:
-        if self.ecu_state != STATE_LIMP:
-            self.ecu_state = STATE_LIMP
-            self.limp_tick = tick
 
     def _outputs_off(self) -> None:
         self.duty_q15 = 0

@@ -42,6 +42,7 @@ STATIC_MODULES = (
     FW_DIR / "common/executive.py",
     FW_DIR / "common/dtc.py",
     FW_DIR / "common/states.py",
+    FW_DIR / "common/ecu_app.py",  # the state machine and supervision every target shares
     FW_DIR / "etb/app.py",
     FW_DIR / "etb/blocks.py",
     FW_DIR / "etb/adapt.py",  # the online friction estimation (issue 8) and its blocks
@@ -269,7 +270,7 @@ def test_run_covers_init_run_and_limp(run: tuple[Trace, Trace, Trace, EcuNode, l
                "FrameLayout.pack", "protect"}
     assert control <= run_tr.names(), control - run_tr.names()
     assert {"EtbApp._engage", "shaper_reset", "current_pi_reset"} <= init.names()
-    limp_path = {"EtbApp._enter_limp", "EtbApp._outputs_off", "DtcMemory.set", "e2e_reset"}
+    limp_path = {"EcuApp._enter_limp", "EtbApp._outputs_off", "DtcMemory.set", "e2e_reset"}
     assert limp_path <= run_tr.names() | limp.names()
     assert "EtbApp._outputs_off" in limp.names()
 
