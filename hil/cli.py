@@ -48,6 +48,9 @@ def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
         tp.add_argument("--share-bus", action="store_true",
                         help="run even if the channel has other members or traffic")
         tp.add_argument("--seed", type=int, default=0, help="plant noise seed")
+        for popt in t.profile_options:
+            tp.add_argument(f"--{popt.name}", dest=popt.arg, type=float, default=None,
+                            help=popt.help)
         for opt in t.options:
             tp.add_argument(f"--{opt.name}", default=None,
                             help=f"{opt.help}: {', '.join(opt.choices)} (default {opt.default})")
@@ -308,6 +311,8 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
 
     options = {o.name: getattr(args, o.name) for o in target.options
                if getattr(args, o.name) is not None}
+    profile_args = {o.arg: getattr(args, o.arg) for o in target.profile_options
+                    if getattr(args, o.arg) is not None}
     from canlayer.params import CalibrationError
     from hil.calfile import read_calibration
 
@@ -331,8 +336,8 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
     cfg = RunConfig(
         target=target.name, profile=args.profile, profile_csv=args.profile_csv,
         duration_s=args.duration, mode=args.mode, transport=args.transport,
-        channel=args.channel, seed=args.seed, options=options, sets=parse_sets(args.sets),
-        cal=cal, cal_file=args.cal, plant=plant, plant_file=plant_file,
+        channel=args.channel, seed=args.seed, options=options, profile_args=profile_args,
+        sets=parse_sets(args.sets), cal=cal, cal_file=args.cal, plant=plant, plant_file=plant_file,
         faults=args.faults, out=args.out, plot=not args.no_plot, share_bus=args.share_bus,
         rt=args.rt,
     )

@@ -43,6 +43,7 @@ class RunConfig:
     channel: str | None = None
     seed: int = 0
     options: dict[str, str] = field(default_factory=dict)  # target options, e.g. compensation
+    profile_args: dict[str, float] = field(default_factory=dict)  # e.g. the winch's hs_m, tp_s
     sets: dict[str, Any] = field(default_factory=dict)
     cal: dict[str, Any] = field(default_factory=dict)  # a calibration file's values (--cal)
     cal_file: str | None = None  # where they came from
@@ -127,7 +128,7 @@ def setpoints_for(cfg: RunConfig, target: Target) -> Sequence[float]:
     if cfg.profile not in target.profiles:
         raise RunError(f"unknown profile {cfg.profile!r} (choose from "
                        f"{', '.join(target.profiles)} or use --profile-csv)")
-    return target.make_profile(cfg.profile, cfg.duration_s, cfg.seed)
+    return target.make_profile(cfg.profile, cfg.duration_s, cfg.seed, **cfg.profile_args)
 
 
 def validate(cfg: RunConfig) -> tuple[Target, Sequence[float], BusSpec]:
@@ -147,6 +148,12 @@ def validate(cfg: RunConfig) -> tuple[Target, Sequence[float], BusSpec]:
     unknown = set(cfg.options) - {o.name for o in target.options}
     if unknown:
         raise RunError(f"target {target.name} has no option {sorted(unknown)[0]!r}")
+    unknown = set(cfg.profile_args) - {o.arg for o in target.profile_options}
+    if unknown:
+        raise RunError(f"target {target.name}'s profiles take no {sorted(unknown)[0]!r}")
+    if cfg.profile_args and cfg.profile_csv:
+        given = [f"--{o.name}" for o in target.profile_options if o.arg in cfg.profile_args]
+        raise RunError(f"{', '.join(given)} shape a built-in profile, not --profile-csv")
     if not (cfg.duration_s > 0) or cfg.duration_s > MAX_DURATION_S:
         raise RunError(f"bad --duration {cfg.duration_s!r}: seconds > 0 and at most "
                        f"{MAX_DURATION_S} expected")

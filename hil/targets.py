@@ -48,10 +48,23 @@ class TargetOption:
 
 
 @dataclass(frozen=True)
+class ProfileOption:
+    """A number a target's profiles take besides name, length and seed, given on the command
+    line as ``--NAME`` (e.g. the winch's JONSWAP sea state, ``--hs 2.5 --tp 9``). The target's
+    ``make_profile`` receives the given ones as keyword arguments ``arg`` (None: not given,
+    the profile's own default applies); the profile checks the value (``ProfileError``)."""
+
+    name: str
+    arg: str
+    help: str
+
+
+@dataclass(frozen=True)
 class Target:
     """Everything ``hil run`` needs about one target (see the module docstring).
 
-    ``make_profile(name, duration_s, seed)`` and ``load_profile_csv(path, duration_s)`` give the
+    ``make_profile(name, duration_s, seed, **profile_args)`` and ``load_profile_csv(path,
+    duration_s)`` give the
     per-tick setpoints (a sequence: ``len()`` ticks and ``[k]``; the throttle's generate
     themselves in chunks, so a run of any length holds one chunk); ``metrics(trace, values,
     states, plant)`` the target's metrics from the plant trace, the resolved calibration values,
@@ -76,6 +89,7 @@ class Target:
     plot: Callable[[Trace, Path, str, Mapping[str, int]], None]
     key_metrics: tuple[str, ...] = ()
     options: tuple[TargetOption, ...] = field(default_factory=tuple)
+    profile_options: tuple[ProfileOption, ...] = field(default_factory=tuple)
 
     def option_values(self, values: Mapping[str, Any]) -> dict[str, str]:
         """What each target option is in the resolved calibration ``values`` (an explicit

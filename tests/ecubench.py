@@ -75,3 +75,44 @@ class EcuBench:
     def act(self, out: list[can.Message]) -> dict[str, int]:
         assert out[-1].arbitration_id == self.spec["ETB_ACTUATION"].frame_id
         return self.bus.decode(out[-1])
+
+
+def winch_spec() -> BusSpec:
+    return BusSpec([dbc_path("winch.dbc"), dbc_path(BENCH_DBC)])
+
+
+class WinchEcuBench:
+    """The winch ECU on the same kind of bench: ``step(count, heave_m)`` sends one tick's
+    encoder frame (and the heave every 10 ms, the aux every 10 ms) and ticks the ECU;
+    ``valve_v(out)`` is the tick's valve voltage (V)."""
+
+    def __init__(self, overrides: Mapping[str, object] | None = None) -> None:
+        from firmware.winch import ECU as WINCH_ECU
+
+        self.spec = winch_spec()
+        self.node = make_ecu(WINCH_ECU, self.spec, overrides)
+        self.bus = BusTester(self.spec, self.node.on_frame)
+
+    @property
+    def app(self):  # type: ignore[no-untyped-def]
+        return self.node.app
+
+    def step(self, count: int = 0, heave_m: float = 0.0, *, encoder: bool = True,
+             heave: bool = True, tension_n: int = 0, **kw: object) -> list[can.Message]:
+        t = self.node.tick_count
+        if encoder:
+            self.bus.send("WINCH_ENCODER", EncoderCount=count, **kw)  # type: ignore[arg-type]
+        if t % 10 == 0:
+            if heave:
+                self.bus.send("WINCH_HEAVE", HeavePosition=math.floor(heave_m * 2048 + 0.5))
+            self.bus.send("WINCH_AUX", LineTension=tension_n, PumpPressure=20 * 64)
+        return self.node.tick()
+
+    def to_run(self, ticks: int = 30) -> None:
+        for _ in range(ticks):
+            self.step()
+        assert self.app.ecu_state == STATE_RUN
+
+    def valve_v(self, out: list[can.Message]) -> float:
+        assert out[-1].arbitration_id == self.spec["WINCH_VALVE"].frame_id
+        return self.bus.decode(out[-1])["ValveVoltage"] / 4096

@@ -51,6 +51,7 @@ from firmware.common.blocks.rls import RlsParams
 from firmware.common.blocks.shaper import ShaperParams
 from firmware.common.blocks.svf import SvfParams
 from firmware.common.blocks.velocity import VelocityParams
+from firmware.common.qformat import q
 from firmware.etb.adapt import FrictionAdaptParams
 from firmware.etb.blocks import CurrentPiParams, DualSensorParams, SpringFfParams
 
@@ -274,11 +275,6 @@ def resolve(overrides: Mapping[str, object] | None = None) -> dict[str, float | 
     0/1, ``friction_mode`` to its index, ``int`` parameters to ``int``, the rest to ``float``.
     """
     return PARAMS.resolve(overrides)
-
-
-def q(value: float, frac_bits: int) -> int:
-    """Physical value to Q``frac_bits``, rounded half up (the firmware's rounding rule)."""
-    return math.floor(value * (1 << frac_bits) + 0.5)
 
 
 def alpha_q15(tau_s: float, what: str) -> int:

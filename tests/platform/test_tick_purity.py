@@ -18,6 +18,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import gc
+import math
 import sys
 from pathlib import Path
 from types import FrameType
@@ -459,3 +460,47 @@ def test_mutations_dunder_and_float_method_calls_are_refused(line: str) -> None:
     mutated = src.replace(anchor, "    if e_q8:\n        x = e_q8\n" + line + "\n" + anchor)
     assert scan_source(src) == []
     assert scan_source(mutated)
+
+
+# --------------------------------------------------------------------------- the winch ECU
+@pytest.fixture(scope="module")
+def winch_run() -> tuple[Trace, list[int]]:
+    """The winch ECU through INIT, RUN (PID, corrections, dither on a moving heave) and LIMP
+    (encoder frames stop at tick 250), against a rough integrator of its valve voltage."""
+    from ecubench import WinchEcuBench
+
+    bench = WinchEcuBench()
+    trace = Trace()
+    states: list[int] = []
+    count, volts = 0, 5.745
+    for t in range(300):
+        if volts > 7.12:  # a crude valve: reel in above the band, out below it
+            count += round((volts - 7.12) * 7)
+        elif volts < 4.37:
+            count -= round((4.37 - volts) * 7)
+        if t < 250:
+            bench.bus.send("WINCH_ENCODER", EncoderCount=count)
+        if t % 10 == 0:
+            bench.bus.send("WINCH_HEAVE", HeavePosition=round(400 * math.sin(t / 40)))
+            bench.bus.send("WINCH_AUX", LineTension=1000, PumpPressure=20 * 64)
+        out = traced_tick(bench.node, trace)
+        volts = bench.valve_v(out)
+        states.append(bench.app.ecu_state)
+    return trace, states
+
+
+def test_winch_tick_is_firmware_only_and_integer_only(winch_run: tuple[Trace, list[int]]) -> None:
+    trace, states = winch_run
+    assert {STATE_INIT, STATE_RUN, STATE_LIMP} <= set(states)
+    for f in sorted(trace.files()):
+        assert in_tick_dirs(Path(f).resolve()), f"tick reached non-firmware code: {f}"
+    assert {"winch_pid_step", "gain_correct", "deadband_correct", "dither_step", "delay_sp",
+            "delay_push", "encoder_rev_q16", "WinchApp._control", "EcuApp._state_step",
+            "EcuApp._supervise_rx", "WinchApp._outputs_off"} <= trace.names()
+    for module, name in trace.c_calls - {("sys", "setprofile")}:
+        assert module in (None, "builtins"), f"C call into {module}.{name}"
+        assert name not in BANNED_NAMES | {"pow", "divmod", "__truediv__", "fromhex"}, name
+    reached = {Path(f).resolve() for f in trace.files()}
+    listed = {FW_DIR / "winch/app.py", FW_DIR / "winch/blocks.py"}
+    assert listed <= reached
+    assert [v for p in sorted(reached - {CHECKER}) for v in scan_file(p)] == []

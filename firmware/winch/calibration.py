@@ -1,0 +1,258 @@
+"""Winch calibration: every tunable parameter declared once, and the build into integer records.
+
+Declared with ``canlayer.params`` like the throttle's (``hil params winch``, ``--set``,
+``--cal FILE.toml``); ``build_calibration`` turns the physical values into the frozen integer
+records of ``firmware/winch/blocks.py``. It runs once before the first tick (on the target:
+when the calibration image is built), so it may use floats; the tick never calls it.
+
+Sources (seed: proportional-valve-winch-heave-mpc.txt; REFERENCE section 3):
+
+* [PAPER] the seed paper: Kp = 8 V/rev (Table I), the dead band 4.37..7.12 V (the first digit
+  of 4.37 was lost), the linear range +-1.68 V (leading digit partly lost) and the example
+  "-2 V linear demand meant -3.6 rps but gave -4.8 rps" (so 1.8 rps/V linear and, beyond the
+  knee, (4.8 - 1.8 * 1.68) / (2 - 1.68) = 5.55 rps/V), the 0.2 s set-point delay, the
+  0.446 m drum, the 0.3 V peak dither.
+* [ASSUMED] the values whose digits the transcription lost: Ti and Td of Table I (printed
+  "1 3 [min]" and "1 4 [min]"), the dither frequency (printed " Hz"), each with its reason.
+* [MEASURED] ``hil characterize winch gain|deadband`` measures the valve on the emulated plant
+  and writes the dead band and gain curve into a calibration file (these defaults are the
+  paper's numbers, which the emulated valve reproduces).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from canlayer.intwidth import I32, U32, RecordError, check_record
+from canlayer.params import CalibrationError, Param, ParamSet, enum, flag, integer, less_than, real
+from canlayer.timebase import TICK_HZ, TICK_S
+from firmware.common.qformat import q
+from firmware.winch.blocks import (
+    DeadBandParams,
+    DelayParams,
+    DitherParams,
+    EncoderParams,
+    GainCorrParams,
+    WinchPidParams,
+)
+
+SETPOINT = "set point"
+PID = "PID"
+VALVE = "valve"
+LINEARIZE = "linearization"
+DITHER = "dither"
+TEST = "actuator test"
+SUPERVISION = "supervision"
+
+CONTROL_MODES = ("heave", "ramp_test")
+MODE_HEAVE, MODE_RAMP_TEST = 0, 1
+GAIN_AXIS_V = 4.0  # the gain table spans linear-model voltages of +-4 V ...
+GAIN_DX_LOG2 = 8  # ... every 2**8 Q12 = 62.5 mV: 129 points (the knee falls between two)
+SINE_TABLE_LEN = 256  # the dither's table: phase >> 24
+
+_DECLARATIONS: tuple[Param, ...] = (
+    # ---------------------------------------------------------------- set point
+    enum("control_mode", CONTROL_MODES, "heave", SETPOINT,
+         "heave: the PID tracks the vessel's heave in motor revolutions (active heave "
+         "compensation); ramp_test: an actuator test routine drives a triangular linear-model "
+         "voltage (ramp_amp_v, ramp_period_s) through the same corrections and dither, for "
+         "`hil characterize winch`."),
+    integer("sp_delay_ms", "ms", 200, 0, 1000, SETPOINT,
+            "The set point is the heave this long ago [PAPER: 'acts on the prescribed signal "
+            "with a delay of 0.2 seconds'; the MPC previews it]."),
+    integer("heave_cycle_ms", "ms", 10, 1, 100, SETPOINT,
+            "Cycle time of WINCH_HEAVE (dbc/winch.dbc): the delay line's sample spacing."),
+    real("drum_diameter_m", "m", 0.446, 0.05, 5.0, SETPOINT,
+         "Winch drum diameter: heave to motor revolutions, rev = m / (pi D) [PAPER: 16 in]."),
+    # ---------------------------------------------------------------- PID
+    real("pid_kp_v_per_rev", "V/rev", 8.0, 0.0, 100.0, PID,
+         "Proportional gain Kp of eq. (2) [PAPER, Table I]."),
+    real("pid_ti_s", "s", 6.0, 0.01, 1e4, PID,
+         "Integral time Ti of eq. (2) [ASSUMED: Table I printed '1 3 [min]', digits lost; a "
+         "slow integral that removes the speed loop's steady lag without eating the phase "
+         "margin (its zero at 1/Ti = 0.17 rad/s, two decades below the 14 rad/s crossover of "
+         "Kp * 1.8 rps/V). pid_i_enable=0 switches it off."),
+    flag("pid_i_enable", True, PID, "Integral term of eq. (2) on/off."),
+    real("pid_td_s", "s", 0.004, 0.0, 1.0, PID,
+         "Derivative time Td of eq. (2), on the process variable [ASSUMED: Table I printed "
+         "'1 4 [min]', digits lost; a small Td adds phase at the crossover without amplifying "
+         "the encoder's one-count steps into more than Kp Td / T / 4096 = 8 mV per count]."),
+    real("u_max_v", "V", 3.0, 0.1, 8.0, PID,
+         "Bound on the PID's linear-model voltage u and on its integral (anti-windup): "
+         "beyond +-2.5 V the valve is at full stroke."),
+    # ---------------------------------------------------------------- valve
+    flag("deadband_enable", True, VALVE,
+         "Dead-band correction: add the offset that skips the valve's dead band [PAPER]."),
+    real("deadband_lo_v", "V", 4.37, 0.0, 10.0, VALVE,
+         "Lower edge of the valve's dead band: below it the valve opens to reel out [PAPER]."),
+    real("deadband_hi_v", "V", 7.12, 0.0, 10.0, VALVE,
+         "Upper edge of the valve's dead band: above it the valve opens to reel in [PAPER]."),
+    real("deadband_blend_v", "V", 0.02, 0.001, 0.5, VALVE,
+         "Half width of the blend around zero demand in which the correction moves linearly "
+         "from the neutral to the band's edges: no jump at zero [ASSUMED: 20 mV, a few ADC "
+         "counts of a valve driver]."),
+    real("valve_min_v", "V", 0.0, 0.0, 16.0, VALVE, "Lowest valve control voltage (output limit)."),
+    real("valve_max_v", "V", 10.0, 0.0, 16.0, VALVE,
+         "Highest valve control voltage (output limit; PVE supply 10 V [ASSUMED])."),
+    # ---------------------------------------------------------------- linearization
+    flag("linearize_enable", True, LINEARIZE,
+         "Nonlinear-gain correction: invert the measured speed/voltage curve [PAPER Fig. 2]."),
+    real("gain_lin_rps_per_v", "rps/V", 1.8, 0.1, 50.0, LINEARIZE,
+         "Measured gain inside the linear range, = the linear model the PID assumes [PAPER: "
+         "-2 V meant -3.6 rps]."),
+    real("gain_knee_v", "V", 1.68, 0.05, 4.0, LINEARIZE,
+         "Corrected voltage where the measured gain leaves the linear model [PAPER]."),
+    real("gain_hi_rps_per_v", "rps/V", 5.55, 0.1, 100.0, LINEARIZE,
+         "Measured gain beyond the knee [PAPER: -2 V gave -4.8 rps: (4.8 - 3.024) / 0.32]."),
+    # ---------------------------------------------------------------- dither
+    flag("dither_enable", True, DITHER, "Sinusoidal dither on the valve voltage [PAPER]."),
+    real("dither_amp_v", "V", 0.3, 0.0, 2.0, DITHER, "Dither amplitude, peak [PAPER: 0.3 V]."),
+    real("dither_hz", "Hz", 100.0, 1.0, 250.0, DITHER,
+         "Dither frequency [ASSUMED: the paper's digits were lost; generic proportional-"
+         "solenoid drivers dither at 60-400 Hz (REFERENCE 3); 100 Hz is 10 samples a period "
+         "of the 1 kHz task, which synthesizes at most 250 Hz]."),
+    # ---------------------------------------------------------------- actuator test
+    real("ramp_amp_v", "V", 2.5, 0.0, 8.0, TEST,
+         "ramp_test: amplitude of the triangular linear-model voltage."),
+    real("ramp_period_s", "s", 40.0, 0.1, 3600.0, TEST,
+         "ramp_test: period of the triangle (0 -> +A -> -A -> 0); quasi-static when the "
+         "quarter period is many speed time constants (1/24 s)."),
+    # ---------------------------------------------------------------- supervision
+    integer("encoder_cpr", "count/rev", 4096, 16, 1 << 20, SUPERVISION,
+            "Encoder counts per motor revolution (the plant's encoder_cpr)."),
+    real("encoder_max_rps", "rps", 20.0, 1.0, 200.0, SUPERVISION,
+         "Encoder plausibility: a change between two samples faster than this is a jump "
+         "(ENCODER_PLAUSIBILITY, LIMP); twice the valve's top speed."),
+    real("track_limit_rev", "rev", 0.3, 0.01, 100.0, SUPERVISION,
+         "Control deviation monitor: |SP - PV| above this (0.3 rev = 42 cm of line) for "
+         "track_limit_ms sets TRACKING_DEVIATION and LIMP (a stuck spool, a lost drive)."),
+    integer("track_limit_ms", "ms", 300, 1, 60000, SUPERVISION,
+            "How long the deviation must last."),
+    real("overload_n", "N", 20000.0, 100.0, 65535.0, SUPERVISION,
+         "Line tension above this sets LINE_OVERLOAD and LIMP (valve neutral: the winch "
+         "stops) [ASSUMED: about twice the paper's heaviest load, 8900 N]."),
+    integer("rx_timeout_periods", "-", 10, 2, 100, SUPERVISION,
+            "A received message times out after this many of its cycle times without an "
+            "accepted frame (as the throttle's)."),
+    integer("init_valid_ms", "ms", 20, 1, 1000, SUPERVISION,
+            "Time of valid inputs needed to leave INIT for RUN."),
+)
+
+PARAMS = ParamSet(
+    _DECLARATIONS,
+    rules=(
+        less_than("deadband_lo_v", "deadband_hi_v"),
+        less_than("valve_min_v", "deadband_lo_v"),
+        less_than("deadband_hi_v", "valve_max_v"),
+    ),
+)
+
+
+def resolve(overrides: Mapping[str, object] | None = None) -> dict[str, float | int]:
+    return PARAMS.resolve(overrides)
+
+
+@dataclass(frozen=True)
+class RampTestParams:
+    """The actuator test's triangle: phase increment per tick (U32 turn) and amplitude."""
+
+    inc_u32: U32
+    amp_q16: I32
+
+
+@dataclass(frozen=True)
+class WinchCal:
+    """The integer calibration the winch ECU's tick reads (widths checked when built)."""
+
+    control_mode: I32
+    delay: DelayParams
+    pid: WinchPidParams
+    gain: GainCorrParams
+    deadband: DeadBandParams
+    dither: DitherParams
+    encoder: EncoderParams
+    ramp: RampTestParams
+    valve_min_q16: I32
+    valve_max_q16: I32
+    neutral_q16: I32
+    track_limit_q16: I32
+    track_limit_ticks: I32
+    overload_n: I32
+    rx_timeout_periods: I32
+    init_valid_ticks: I32
+
+
+def measured_speed_rps(u_v: float, v: Mapping[str, float | int]) -> float:
+    """The measured speed/voltage curve the calibration holds (after the dead band): linear to
+    the knee, ``gain_hi`` beyond (paper Fig. 2)."""
+    k, knee, k_hi = v["gain_lin_rps_per_v"], v["gain_knee_v"], v["gain_hi_rps_per_v"]
+    a = abs(u_v)
+    w = k * a if a <= knee else k * knee + k_hi * (a - knee)
+    return math.copysign(w, u_v)
+
+
+def inverse_gain_v(u_v: float, v: Mapping[str, float | int]) -> float:
+    """The corrected voltage u' whose measured speed is the linear model's ``K u``."""
+    k, knee, k_hi = v["gain_lin_rps_per_v"], v["gain_knee_v"], v["gain_hi_rps_per_v"]
+    w = k * abs(u_v)
+    a = w / k if w <= k * knee else knee + (w - k * knee) / k_hi
+    return math.copysign(a, u_v)
+
+
+def _gain_table(v: Mapping[str, float | int]) -> GainCorrParams:
+    n = round(2 * GAIN_AXIS_V * 4096 / (1 << GAIN_DX_LOG2)) + 1
+    x0 = -q(GAIN_AXIS_V, 12)
+    table = tuple(q(inverse_gain_v((x0 + (i << GAIN_DX_LOG2)) / 4096, v), 12) for i in range(n))
+    return GainCorrParams(int(v["linearize_enable"]), x0, GAIN_DX_LOG2, table)
+
+
+def _deadband(v: Mapping[str, float | int]) -> DeadBandParams:
+    lo, hi, blend = v["deadband_lo_v"], v["deadband_hi_v"], v["deadband_blend_v"]
+    half = (hi - lo) / 2
+    return DeadBandParams(int(v["deadband_enable"]), q(lo, 16), q(hi, 16), q((lo + hi) / 2, 16),
+                          q(blend, 16), q((half + blend) / blend, 8))
+
+
+def _dither(v: Mapping[str, float | int]) -> DitherParams:
+    sine = tuple(q(math.sin(2 * math.pi * i / SINE_TABLE_LEN), 15) for i in range(SINE_TABLE_LEN))
+    sine = tuple(min(s, (1 << 15) - 1) for s in sine)  # sin(pi/2) = 1.0 is one past Q15's top
+    return DitherParams(int(v["dither_enable"]), q(v["dither_hz"] / TICK_HZ * 2 ** 32, 0),
+                        q(v["dither_amp_v"], 16), sine)
+
+
+def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal:
+    v = resolve(overrides)
+    kp = v["pid_kp_v_per_rev"]
+    ki_half = kp * TICK_S / v["pid_ti_s"] / 2 if v["pid_i_enable"] else 0.0
+    cycle = int(v["heave_cycle_ms"])
+    delay = int(v["sp_delay_ms"])
+    cpr = int(v["encoder_cpr"])
+    cal = WinchCal(
+        control_mode=int(v["control_mode"]),
+        delay=DelayParams(delay, cycle, q(1.0 / (math.pi * v["drum_diameter_m"]), 16),
+                          delay // cycle + 2),
+        pid=WinchPidParams(q(kp, 16), q(ki_half, 32), q(kp * v["pid_td_s"] / TICK_S, 16),
+                           q(v["u_max_v"], 16)),
+        gain=_gain_table(v),
+        deadband=_deadband(v),
+        dither=_dither(v),
+        encoder=EncoderParams(q(2 ** 32 / cpr, 0),
+                              math.ceil(v["encoder_max_rps"] * cpr * TICK_S)),
+        ramp=RampTestParams(q(TICK_S / v["ramp_period_s"] * 2 ** 32, 0), q(v["ramp_amp_v"], 16)),
+        valve_min_q16=q(v["valve_min_v"], 16),
+        valve_max_q16=q(v["valve_max_v"], 16),
+        neutral_q16=q((v["deadband_lo_v"] + v["deadband_hi_v"]) / 2, 16),
+        track_limit_q16=q(v["track_limit_rev"], 16),
+        track_limit_ticks=int(v["track_limit_ms"]),
+        overload_n=q(v["overload_n"], 0),
+        rx_timeout_periods=int(v["rx_timeout_periods"]),
+        init_valid_ticks=int(v["init_valid_ms"]),
+    )
+    try:
+        check_record(cal, "WinchCal")
+    except RecordError as exc:
+        raise CalibrationError(f"the calibration does not fit the firmware's widths: {exc}") \
+            from None
+    return cal
