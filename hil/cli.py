@@ -73,6 +73,93 @@ def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
                              "every one the host permits, a note names the others) or off")
         tp.add_argument("--no-plot", action="store_true", help="skip plot.png and timing.png")
         tp.add_argument("--json", action="store_true", help="print all metrics as JSON")
+    _add_system_runs(tsub, targets)
+
+
+def systems(targets: dict) -> list[str]:
+    """The runs of several targets on one bus ``hil run`` offers: every combination of two or
+    more targets, in the registry's order (``etb+winch``)."""
+    from itertools import combinations
+
+    names = list(targets)
+    return ["+".join(c) for n in range(2, len(names) + 1) for c in combinations(names, n)]
+
+
+def _add_system_runs(tsub: argparse._SubParsersAction, targets: dict) -> None:
+    from canlayer.transport import TRANSPORTS
+
+    for name in systems(targets):
+        sp = tsub.add_parser(name, help=f"{' and '.join(name.split('+'))} on one bus (lockstep)")
+        sp.add_argument("--profile", dest="profiles", action="append", default=[],
+                        metavar="TARGET=NAME", help="a member's profile (default: its default)")
+        sp.add_argument("--set", dest="sets", action="append", default=[],
+                        metavar="TARGET.NAME=VALUE", help="a member's calibration override")
+        sp.add_argument("--fault", dest="faults", action="append", default=[],
+                        metavar="TARGET.SPEC", help="a member's fault (as hil run TARGET --fault)")
+        sp.add_argument("--duration", type=float, default=2.0, help="simulated seconds (default 2)")
+        sp.add_argument("--mode", default="lockstep", help="lockstep (the only one, for now)")
+        sp.add_argument("--transport", default="auto",
+                        help=f"{', '.join(TRANSPORTS)} (default auto)")
+        sp.add_argument("--channel", default=None, help="bus channel (default: the run's own)")
+        sp.add_argument("--share-bus", action="store_true",
+                        help="run even if the channel has other members or traffic")
+        sp.add_argument("--seed", type=int, default=0, help="plant noise seed")
+        sp.add_argument("--out", default="out/run",
+                        help="output directory: OUT/<target>/ per member, OUT/frames.log and "
+                             "OUT/metrics.json for the bus (default out/run)")
+        sp.add_argument("--no-plot", action="store_true", help="skip the members' plot.png")
+        sp.add_argument("--json", action="store_true", help="print all metrics as JSON")
+
+
+def _member_items(items: list[str], sep: str, what: str, members: list[str]
+                  ) -> dict[str, list[str]]:
+    """``["winch.dither_enable=0"]`` -> ``{"winch": ["dither_enable=0"]}`` (RunError: no
+    member named)."""
+    from hil.config import RunError
+
+    out: dict[str, list[str]] = {}
+    for item in items:
+        member, found, rest = item.partition(sep)
+        if not found or member not in members:
+            raise RunError(f"bad {what} {item!r}: expected one of "
+                           f"{', '.join(members)} then {sep!r} ({members[0]}{sep}...)")
+        out.setdefault(member, []).append(rest)
+    return out
+
+
+def _cmd_run_system(args: argparse.Namespace) -> int:
+    from hil.config import parse_sets
+    from hil.system import SystemConfig, member_names, run_system
+
+    members = member_names(args.target)
+    profiles = {m: v[-1] for m, v in _member_items(args.profiles, "=", "--profile",
+                                                   members).items()}
+    sets = {m: parse_sets(v) for m, v in _member_items(args.sets, ".", "--set",
+                                                       members).items()}
+    faults = _member_items(args.faults, ".", "--fault", members)
+    sc = SystemConfig(members=members, profiles=profiles, sets=sets, faults=faults,
+                      duration_s=args.duration, mode=args.mode, transport=args.transport,
+                      channel=args.channel, seed=args.seed, out=args.out,
+                      plot=not args.no_plot, share_bus=args.share_bus)
+    m = run_system(sc, announce=True)
+    if args.json:
+        print(json.dumps(m, indent=2))
+        return 0
+    from hil.targets import get_target
+
+    for member, mm in m["members"].items():
+        print(f"[{member}]")
+        for k in get_target(member).key_metrics + ("final_state", "frames_rejected"):
+            v = mm.get(k)
+            print(f"  {k:22s} {v:.3f}" if isinstance(v, float) else f"  {k:22s} {v}")
+        ct = m["cross_talk"][member]
+        print(f"  {'foreign ids filtered':22s} ECU {ct['ecu_filtered_foreign_ids']}, "
+              f"plant {ct['plant_filtered_foreign_ids']}")
+    print(f"bus_load_dbc_pct         {m['bus_load_dbc_pct']:.2f}")
+    print(f"realtime_factor          {m['realtime_factor']:.3f}")
+    print(f"results in {args.out}/ (metrics.json, frames.log, bus.dbc, "
+          f"{', '.join(f'{x}/' for x in members)})")
+    return 0
 
 
 def _add_identify(sub: argparse._SubParsersAction) -> None:
@@ -104,6 +191,65 @@ def _add_identify(sub: argparse._SubParsersAction) -> None:
                    help="fault injection in every experiment's run (as hil run etb --fault)")
 
 
+def _add_characterize(sub: argparse._SubParsersAction) -> None:
+    from canlayer.transport import TRANSPORTS
+    from hil.winch.characterize import CHOICES
+
+    p = sub.add_parser("characterize", help="the winch paper's valve and efficiency "
+                                            "experiments on the emulated plant")
+    tsub = p.add_subparsers(dest="target", required=True, metavar="TARGET",
+                            parser_class=_Parser)
+    w = tsub.add_parser("winch", help="proportional-valve winch")
+    w.add_argument("experiment", choices=CHOICES,
+                   help="hysteresis (dither off/on), deadband, gain (Fig. 2, and the check "
+                        "of the correction), efficiency (Fig. 8), all (the four; the "
+                        "measured dead band and gain in OUT/calibration.toml)")
+    w.add_argument("--out", default="out/characterize",
+                   help="output directory: characterize.json, calibration.toml, one PNG per "
+                        "experiment, runs/ (default out/characterize)")
+    w.add_argument("--transport", default="auto", help=f"{', '.join(TRANSPORTS)} (default auto)")
+    w.add_argument("--seed", type=int, default=0, help="plant noise seed")
+    w.add_argument("--cal", metavar="FILE.toml", help="calibration to start from")
+    w.add_argument("--plant", metavar="FILE.toml",
+                   help="plant parameter file (`hil plant-params winch --toml` writes one)")
+    w.add_argument("--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
+                   help="calibration override in every experiment's run")
+
+
+def _cmd_characterize(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
+    from hil.calfile import read_calibration
+    from hil.config import RunError, parse_sets
+    from hil.identify import IdentifyConfig
+    from hil.winch.characterize import run_characterize
+
+    cal, run_fields = {}, {}
+    try:
+        if args.cal is not None:
+            cal = read_calibration(Path(args.cal), target.ecu.params)
+        if args.plant is not None:
+            plant = read_calibration(Path(args.plant), target.plant.params, what="plant")
+            target.plant.resolve_plant(plant)
+            run_fields = {"plant": plant, "plant_file": args.plant}
+        sets = parse_sets(args.sets)
+        target.ecu.params.resolve({**cal, **sets})
+    except ValueError as exc:  # CalibrationError
+        raise RunError(str(exc)) from None
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunError(f"cannot use output directory {out}: {exc.strerror or exc}") from None
+    icfg = IdentifyConfig(target="winch", out=str(out), transport=args.transport,
+                          seed=args.seed, cal=cal, cal_file=args.cal, sets=sets,
+                          run_fields=run_fields)
+    r = run_characterize(args.experiment, icfg,
+                         lambda line: print(line, file=sys.stderr, flush=True))
+    print(json.dumps(r, indent=2))
+    print(f"results in {out}/ (characterize.json, *.png, runs/"
+          f"{', calibration.toml' if r['measured_calibration'] else ''})", file=sys.stderr)
+    return 0
+
+
 def _interrupt(signum, frame):  # type: ignore[no-untyped-def]
     raise KeyboardInterrupt  # SIGTERM before a run has its own handlers: the same as Ctrl-C
 
@@ -111,7 +257,7 @@ def _interrupt(signum, frame):  # type: ignore[no-untyped-def]
 # What a command imports before it starts anything (most of the start-up time: cantools,
 # python-can, numpy, the targets).
 STARTUP_MODULES = ("hil.targets", "hil.config", "hil.runner", "hil.calfile", "hil.identify",
-                   "hil.etb.identify")
+                   "hil.etb.identify", "hil.system", "hil.winch.characterize")
 
 
 def _import_startup_modules() -> None:
@@ -193,6 +339,7 @@ def _main(argv: list[str] | None) -> int:
     sub = parser.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     _add_run(sub, targets)
     _add_identify(sub)
+    _add_characterize(sub)
     b = sub.add_parser("bench", help="benchmark: lockstep speed, tick cost, realtime jitter")
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
     b.add_argument("--realtime-duration", type=float, default=60.0, help="realtime run (s)")
@@ -237,7 +384,11 @@ def _main(argv: list[str] | None) -> int:
 
 def _dispatch(args: argparse.Namespace, targets: dict) -> int:
     if args.cmd == "run":
+        if "+" in args.target:
+            return _cmd_run_system(args)
         return _cmd_run(args, targets[args.target])
+    if args.cmd == "characterize":
+        return _cmd_characterize(args, targets[args.target])
     if args.cmd == "identify":
         return _cmd_identify(args, targets["etb"])
     if args.cmd == "bench":

@@ -56,6 +56,9 @@ class RunConfig:
     share_bus: bool = False  # join a channel that has other members or traffic (asked for)
     bus_note: str | None = None  # e.g. "transmitting on the physical bus ..."
     rt: str = "auto"  # realtime mode: real-time means where permitted (hil.rt); "off": none
+    # a member of a run of several targets on one bus (``hil run etb+winch``, hil.system): the
+    # other members, whose DBCs make up the bus with this target's
+    bus_targets: list[str] = field(default_factory=list)
 
     @property
     def rt_wanted(self) -> bool:
@@ -75,6 +78,10 @@ class RunConfig:
 
     def get_target(self) -> Target:
         return get_target(self.target)
+
+    def bus_spec(self) -> BusSpec:
+        """The run's bus: the target's DBCs (and those of the targets sharing the bus)."""
+        return self.get_target().bus_spec([get_target(t) for t in self.bus_targets])
 
     def calibration_overrides(self, target: Target | None = None) -> dict[str, Any]:
         """The calibration file's values, the target options (one given on the command line
@@ -169,7 +176,7 @@ def validate(cfg: RunConfig) -> tuple[Target, Sequence[float], BusSpec]:
     try:
         setpoints = setpoints_for(cfg, target)
         faults = cfg.parsed_faults(target)
-        spec = target.bus_spec()
+        spec = cfg.bus_spec()
         choice = resolve_transport(cfg.transport, cfg.channel)
         _dry_build(cfg, target, spec, setpoints, faults)
     # ProfileError, CalibrationError, FaultError and TransportError are ValueErrors

@@ -438,6 +438,7 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
     prev_start = None
     silent_left: int | None = None  # ticks left after the ECU fell silent (unplanned)
     waiting = lockstep
+    bus_order = getattr(node, "bus_order", None)  # a PlantGroup: the ECUs' frames arbitrated
     # Frames received in tick k are logged after tick k+1's frames have been sent, so that in
     # lockstep the logging overlaps the ECU's tick instead of delaying the plant's next send.
     # Log order stays bus order: rx of tick k before tx of tick k+1.
@@ -458,6 +459,8 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
                 _send_all(bus, tx)
                 if sent is not None:
                     sent(tx, k)
+            if bus_order is not None:
+                rx_pending = bus_order(rx_pending)
             for msg, k_rx, own in rx_pending:
                 log.rx(msg, k_rx, own)
             rx_pending.clear()
@@ -520,7 +523,7 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
         st.error = str(exc)
     finally:
         _collector_resume(paused)
-        for msg, k_rx, own in rx_pending:
+        for msg, k_rx, own in (bus_order(rx_pending) if bus_order else rx_pending):
             log.rx(msg, k_rx, own)
         st.wall_s = (time.monotonic_ns() - t_start) / 1e9
     return st

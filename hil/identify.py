@@ -60,10 +60,12 @@ class IdentifyConfig:
     run_fields: dict[str, Any] = field(default_factory=dict)
 
 
-def write_profile_csv(path: Path, t_s: np.ndarray, sp_pct: np.ndarray) -> None:
-    """The setpoints as a ``--profile-csv`` file; at tick times the run reads them back
-    exactly (``repr`` round-trips a float, and the run interpolates at the same times)."""
-    lines = ["t_s,setpoint_pct"]
+def write_profile_csv(path: Path, t_s: np.ndarray, sp_pct: np.ndarray,
+                      header: str = "t_s,setpoint_pct") -> None:
+    """The setpoints as a ``--profile-csv`` file (``header``: the target's CSV header); at
+    tick times the run reads them back exactly (``repr`` round-trips a float, and the run
+    interpolates at the same times)."""
+    lines = [header]
     lines += [f"{t!r},{v!r}" for t, v in zip(t_s.tolist(), sp_pct.tolist(), strict=True)]
     path.write_text("\n".join(lines) + "\n")
 
@@ -82,8 +84,10 @@ def run_experiment(icfg: IdentifyConfig, name: str, t_s: np.ndarray, sp_pct: np.
         rundir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise RunError(f"cannot use output directory {rundir}: {exc.strerror or exc}") from None
+    from hil.targets import get_target
+
     csv = rundir / "setpoint.csv"
-    write_profile_csv(csv, t_s, sp_pct)
+    write_profile_csv(csv, t_s, sp_pct, get_target(icfg.target).csv_header)
     cal = {**icfg.cal, **overrides}
     if write_cal is not None:
         write_cal(rundir / "experiment.toml", cal)

@@ -18,7 +18,7 @@ import threading
 import time
 from pathlib import Path
 
-ROLES = ("ecu", "plant")
+ROLES = ("ecu", "plant", "plant-group")
 
 
 def main(argv: list[str]) -> int:
@@ -54,7 +54,12 @@ def _run(role: str, rundir: Path, stop: threading.Event) -> int:
     from hil.nodes import progress_printer, run_ecu_node, run_plant_node
     from hil.processes import EXIT_WATCHDOG, GO_WORD, READY_LINE, RT_WORD, TICK_WORD
 
-    cfg = RunConfig.load(rundir)
+    if role == "plant-group":  # the plants of a run of several targets (hil.system)
+        from hil.system import SystemConfig
+
+        cfg = SystemConfig.load(rundir).member_config_first()
+    else:
+        cfg = RunConfig.load(rundir)
     bus = open_bus(cfg.interface, cfg.channel)
 
     runner_gone = [False]
@@ -87,7 +92,20 @@ def _run(role: str, rundir: Path, stop: threading.Event) -> int:
         return int(value)
 
     try:
-        if role == "ecu":
+        if role == "plant-group":  # the plants of a run of several targets (hil.system)
+            from hil.system import SystemConfig, run_plant_group_node
+
+            sc = SystemConfig.load(rundir)
+            n = round(sc.duration_s * 1000)
+            show = progress_printer()
+
+            def progress_group(k: int, n_: int) -> None:
+                tell(f"{TICK_WORD} {k}")
+                show(k, n_)
+
+            report = run_plant_group_node(sc, bus, stop, start, ready, progress_group,
+                                          lambda: tell(f"{TICK_WORD} {n}"), rt_apply)
+        elif role == "ecu":
             report = run_ecu_node(cfg, bus, stop, start, ready,
                                   after_watchdog=lambda: os._exit(EXIT_WATCHDOG),
                                   rt_apply=rt_apply)

@@ -70,7 +70,7 @@ class EcuSession:
         faults = cfg.parsed_faults(target)
         self.cfg = cfg
         self.n = n_ticks(cfg)
-        self.ecu = make_ecu(target.ecu, target.bus_spec(), cfg.calibration_overrides(target),
+        self.ecu = make_ecu(target.ecu, cfg.bus_spec(), cfg.calibration_overrides(target),
                             ecu_stop_tick(faults), ecu_stop_tick(faults, "ecu-hang"))
         self.path = Path(cfg.out) / ECU_REPORT
         self.after_watchdog = after_watchdog
@@ -138,7 +138,7 @@ class ShadowReceiver:
     def __init__(self, cfg: RunConfig) -> None:
         target = cfg.get_target()
         cal = target.ecu.build_calibration(cfg.calibration_overrides(target))
-        self.rx: ComRx = build_com_rx(target.bus_spec(), target.ecu.node, target.ecu.signal_map,
+        self.rx: ComRx = build_com_rx(cfg.bus_spec(), target.ecu.node, target.ecu.signal_map,
                                       cal.rx_timeout_periods)
         self.needed = bool(frame_faults(cfg.parsed_faults(target)))
 
@@ -163,7 +163,7 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
     after the last one (seconds for a long run); ``peer``: the lockstep ECU of this thread
     (``run_plant``)."""
     target = cfg.get_target()
-    spec = target.bus_spec()
+    spec = cfg.bus_spec()
     rundir = Path(cfg.out)
     faults = cfg.parsed_faults(target)
     bench = target.plant.build_bench(spec, setpoints, cfg.seed, cfg.plant)

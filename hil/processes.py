@@ -108,15 +108,18 @@ class Children:
         self.last_beat = time.monotonic()
         self.rt_means: dict[str, dict | None] = {}  # role: its RT line (what is in effect)
 
-    def start(self, role: str, rundir: Path) -> subprocess.Popen[bytes]:
+    def start(self, role: str, rundir: Path, name: str | None = None) -> subprocess.Popen[bytes]:
+        """Start ``python -m hil.node_process ROLE RUNDIR``, known as ``name`` (default: the
+        role; a run of several ECUs names each, e.g. ``ecu:winch``)."""
         p = subprocess.Popen(
             [sys.executable, "-m", "hil.node_process", role, str(rundir)],
             stdout=subprocess.PIPE, stdin=subprocess.PIPE, preexec_fn=_child_setup,
             env={**CHILD_ENV, **os.environ},  # the user's own setting wins
         )
-        self.procs[role] = p
+        key = name or role
+        self.procs[key] = p
         assert p.stdout is not None
-        self.lines[role] = _Lines(p.stdout.fileno())
+        self.lines[key] = _Lines(p.stdout.fileno())
         return p
 
     def wait_ready(self, role: str, stop: threading.Event | None = None) -> bool:

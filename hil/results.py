@@ -191,7 +191,7 @@ def write_plot(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path) -> N
     opts = ", ".join(f"{k} {v}" for k, v in target.option_values(values).items())
     title = (f"{target.name.upper()} {cfg.profile_csv or cfg.profile}, {cfg.mode}, "
              f"{cfg.interface}{', ' + opts if opts else ''}, seed {cfg.seed}")
-    target.plot(tr, rundir / "plot.png", title, ecu_states(target, spec))
+    target.plot(tr, rundir / "plot.png", title, ecu_states(target, spec), values)
 
 
 def write_timing_plot(cfg: RunConfig, rundir: Path) -> None:

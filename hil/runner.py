@@ -94,13 +94,22 @@ def _run_processes(cfg: RunConfig, target: Target, rundir: Path,
                    stop: threading.Event, announce: bool = False) -> str | None:
     """Run the two children; returns the reason the run failed (None: it completed).
     ``announce``: one ``note:`` line on stderr for the real-time means a child could not have."""
+    stops_itself = ecu_stop_tick(cfg.parsed_faults(target)) is not None
+    return run_children(cfg, {"ecu": rundir}, ("plant", rundir), stop, stops_itself, announce)
+
+
+def run_children(cfg: RunConfig, ecus: dict[str, Path], plant_role: tuple[str, Path],
+                 stop: threading.Event, stops_itself: bool, announce: bool = False) -> str | None:
+    """Run the ECU children (``{name: rundir}``, each ``node_process ecu RUNDIR``) and the
+    plant child (``(role, rundir)``) of a run; returns the reason the run failed (None: it
+    completed). ``stops_itself``: an ECU's planned stop (``ecu-stop``) ends it early."""
     kids = Children()
     n = n_ticks(cfg)
-    stops_itself = ecu_stop_tick(cfg.parsed_faults(target)) is not None
     try:
-        ecu = kids.start("ecu", rundir)
-        plant = kids.start("plant", rundir)
-        if not (kids.wait_ready("ecu", stop) and kids.wait_ready("plant", stop)):
+        ecu_procs = {name: kids.start("ecu", d, name) for name, d in ecus.items()}
+        plant = kids.start(plant_role[0], plant_role[1], "plant")
+        if not (all(kids.wait_ready(name, stop) for name in ecus)
+                and kids.wait_ready("plant", stop)):
             return None  # interrupted during start-up
         note = fallback_note(kids.rt_means) if cfg.rt_wanted else None
         if announce and note:
@@ -111,9 +120,11 @@ def _run_processes(cfg: RunConfig, target: Target, rundir: Path,
             if stop.is_set():
                 return None
             kids.heartbeat("plant", 0.05)
-            if ecu.poll() is not None and ecu.returncode != 0:
-                return (_report_error(rundir / ECU_REPORT)
-                        or f"ecu process ended during the run (exit status {ecu.returncode})")
+            for name, ecu in ecu_procs.items():
+                if ecu.poll() is not None and ecu.returncode != 0:
+                    return (_report_error(ecus[name] / ECU_REPORT)
+                            or f"{name} process ended during the run (exit status "
+                               f"{ecu.returncode})")
             now = time.monotonic()
             if now - kids.last_beat > STALL_S:
                 return (f"the plant made no progress for {STALL_S:g} s (at tick "
@@ -122,11 +133,13 @@ def _run_processes(cfg: RunConfig, target: Target, rundir: Path,
                 return f"the run exceeded its overall deadline of {overall_deadline_s(cfg):g} s"
         if plant.returncode not in (0, 1):
             return f"plant process failed (exit status {plant.returncode})"
-        if plant.returncode == 0 and ecu.poll() is None and not stops_itself and cfg.lockstep:
-            try:
-                ecu.wait(timeout=2.0)  # it ends after its last tick
-            except subprocess.TimeoutExpired:
-                pass  # terminated below; its report says what it was doing
+        for ecu in ecu_procs.values():
+            if plant.returncode == 0 and ecu.poll() is None and not stops_itself \
+                    and cfg.lockstep:
+                try:
+                    ecu.wait(timeout=2.0)  # it ends after its last tick
+                except subprocess.TimeoutExpired:
+                    pass  # terminated below; its report says what it was doing
         return None
     except ChildError as exc:
         return str(exc)

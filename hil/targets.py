@@ -28,7 +28,7 @@ from plant_emulator.node import PlantDefinition
 from plant_emulator.trace import Trace
 
 TARGETS_ENV = "HIL_TARGETS"
-BUILTIN = {"etb": "hil.etb"}
+BUILTIN = {"etb": "hil.etb", "winch": "hil.winch"}
 
 
 class TargetError(ValueError):
@@ -69,7 +69,8 @@ class Target:
     themselves in chunks, so a run of any length holds one chunk); ``metrics(trace, values,
     states, plant)`` the target's metrics from the plant trace, the resolved calibration values,
     the state names and the resolved plant parameters (None for a plant that declares none);
-    ``plot(trace, path, title, states)`` draws ``plot.png``. The trace is a
+    ``plot(trace, path, title, states, values)`` draws ``plot.png`` (``values``: the resolved
+    calibration, e.g. the winch's set-point delay). The trace is a
     :class:`~plant_emulator.trace.Trace`: both read it with ``trace.chunks(columns)``, so that
     the runner's memory does not grow with the run's length (``trace[name]``, a whole column,
     is for tests and tools).
@@ -86,7 +87,7 @@ class Target:
     load_profile_csv: Callable[[str, float], Sequence[float]]
     metrics: Callable[[Trace, Mapping[str, Any], Mapping[str, int], Mapping[str, Any] | None],
                       dict]
-    plot: Callable[[Trace, Path, str, Mapping[str, int]], None]
+    plot: Callable[[Trace, Path, str, Mapping[str, int], Mapping[str, Any]], None]
     key_metrics: tuple[str, ...] = ()
     options: tuple[TargetOption, ...] = field(default_factory=tuple)
     profile_options: tuple[ProfileOption, ...] = field(default_factory=tuple)
@@ -96,11 +97,14 @@ class Target:
         ``--set`` of its parameter included), e.g. ``{"compensation": "coulomb"}``."""
         return {o.name: o.choices[int(values[o.param])] for o in self.options}
 
-    def dbc_paths(self) -> list[Path]:
-        return [dbc_path(f) for f in self.ecu.dbc_files] + [dbc_path(BENCH_DBC)]
+    def dbc_paths(self, sharing: Sequence[Target] = ()) -> list[Path]:
+        """The DBC files of the bus: this target's, those of the targets ``sharing`` it (``hil
+        run etb+winch``) and the bench's."""
+        own = [dbc_path(f) for t in (self, *sharing) for f in t.ecu.dbc_files]
+        return list(dict.fromkeys(own)) + [dbc_path(BENCH_DBC)]
 
-    def bus_spec(self) -> BusSpec:
-        return BusSpec(self.dbc_paths())
+    def bus_spec(self, sharing: Sequence[Target] = ()) -> BusSpec:
+        return BusSpec(self.dbc_paths(sharing))
 
     @property
     def fault_kinds(self) -> dict[str, str | None]:

@@ -102,13 +102,15 @@ def _corrupt_position(spec: BusSpec, message: str) -> tuple[int, int]:
 class PlantNode:
     def __init__(self, definition: PlantDefinition, spec: BusSpec, bench: Bench,
                  setpoints: Sequence[float], faults: list[Fault], lockstep: bool,
-                 trace_dir: Path | None = None) -> None:
+                 trace_dir: Path | None = None, sync: bool = True) -> None:
+        """``sync``: in lockstep this node sends the bench's ``BENCH_SYNC`` (one node of a
+        :class:`PlantGroup` does, the others not)."""
         self.definition = definition
         self.bench = bench
         self.n_ticks = len(setpoints)
         self.lockstep = lockstep
         self.plan = FaultPlan(list(faults))
-        played = definition.nodes + ((BENCH_NODE,) if lockstep else ())
+        played = definition.nodes + ((BENCH_NODE,) if lockstep and sync else ())
         txs = []
         for m in spec.tx_order(played):
             if m.cycle_ticks is None:
@@ -264,3 +266,81 @@ class PlantNode:
             "rx_resyncs": self.rx.resyncs(),
             "rx_conflict_log": self.conflicts.entries,
         }
+
+
+class PlantGroup:
+    """The plants of several targets on one bus in one process (``hil run etb+winch``): the
+    lockstep driver runs it as it runs one :class:`PlantNode`.
+
+    Per tick every member sends its frames, the first member last, with the one ``BENCH_SYNC``
+    (it alone is built with ``sync=True``), so every ECU on the bus ticks once on it; every
+    received frame goes to every member, whose COM takes its own and filters the others' (a
+    plant never acts on another target's actuation); the tick is complete, and the group
+    integrates, once every member has its own ECU's accepted tick-end frame.
+    """
+
+    def __init__(self, members: Sequence[PlantNode]) -> None:
+        if len({m.n_ticks for m in members}) != 1:
+            raise ValueError("the plants of a group must run the same number of ticks")
+        self.members = tuple(members)
+        self.n_ticks = members[0].n_ticks
+        self.awaited = _Awaited(" and ".join(m.awaited.name for m in members))
+        self.last_rx_own = False
+        self._waiting: set[int] = set()
+        # the member whose ECU sends each id (its plant receives every frame of its ECU)
+        self._owner = {fid: i for i, m in enumerate(members) for fid in m.rx.by_id}
+
+    def tx_frames(self, k: int) -> list[can.Message]:
+        out: list[can.Message] = []
+        for m in (*self.members[1:], self.members[0]):  # the sync goes last
+            out += m.tx_frames(k)
+        self._waiting = set(range(len(self.members)))
+        return out
+
+    def on_frame(self, msg: can.Message, k: int) -> bool:
+        """True once the last member's tick-end frame of tick ``k`` is accepted."""
+        own = False
+        for i, m in enumerate(self.members):
+            if m.on_frame(msg, k):
+                self._waiting.discard(i)
+            own = own or m.last_rx_own
+        self.last_rx_own = own
+        return not self._waiting
+
+    def integrate(self, k: int) -> None:
+        for m in self.members:
+            m.integrate(k)
+
+    def bus_order(self, received: list[tuple[can.Message, int, bool]]
+                  ) -> list[tuple[can.Message, int, bool]]:
+        """The ECUs' frames of a tick (``(frame, tick, own)``, in the order this process got
+        them) in the order a CAN bus carries them: each ECU sends its own in order, and when
+        several have a frame pending the lowest identifier wins arbitration. How the ECUs'
+        processes happened to be scheduled then never shows in ``frames.log``. Frames of no
+        member (foreign) follow, in the order they came."""
+        queues: list[list[tuple[can.Message, int, bool]]] = [[] for _ in self.members]
+        rest = []
+        for item in received:
+            owner = self._owner.get(item[0].arbitration_id)
+            (rest if owner is None or item[0].is_extended_id else queues[owner]).append(item)
+        out = []
+        heads = [0] * len(queues)
+        while True:
+            best = None
+            for i, q in enumerate(queues):
+                if heads[i] < len(q) and (best is None or q[heads[i]][0].arbitration_id
+                                          < queues[best][heads[best]][0].arbitration_id):
+                    best = i
+            if best is None:
+                return out + rest
+            out.append(queues[best][heads[best]])
+            heads[best] += 1
+
+    @property
+    def ticks_done(self) -> int:
+        return self.members[0].ticks_done
+
+
+@dataclass(frozen=True)
+class _Awaited:
+    name: str

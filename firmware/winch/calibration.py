@@ -69,11 +69,11 @@ _DECLARATIONS: tuple[Param, ...] = (
     # ---------------------------------------------------------------- PID
     real("pid_kp_v_per_rev", "V/rev", 8.0, 0.0, 100.0, PID,
          "Proportional gain Kp of eq. (2) [PAPER, Table I]."),
-    real("pid_ti_s", "s", 6.0, 0.01, 1e4, PID,
-         "Integral time Ti of eq. (2) [ASSUMED: Table I printed '1 3 [min]', digits lost; a "
-         "slow integral that removes the speed loop's steady lag without eating the phase "
-         "margin (its zero at 1/Ti = 0.17 rad/s, two decades below the 14 rad/s crossover of "
-         "Kp * 1.8 rps/V). pid_i_enable=0 switches it off."),
+    real("pid_ti_s", "s", 1.0, 0.01, 1e4, PID,
+         "Integral time Ti of eq. (2) [ASSUMED: Table I printed '1 3 [min]', digits lost; the "
+         "paper tuned its PID on a step response. Ti = 1 s is the smallest of 0.25, 0.5, 1, 2, "
+         "4 s whose 0.5 m heave step on the emulated winch overshoots under 20 % (17.5 %; Ti "
+         "0.5 s: 25.6 %, 2 s: 13.2 %, Td 4 ms). pid_i_enable=0 switches it off."),
     flag("pid_i_enable", True, PID, "Integral term of eq. (2) on/off."),
     real("pid_td_s", "s", 0.004, 0.0, 1.0, PID,
          "Derivative time Td of eq. (2), on the process variable [ASSUMED: Table I printed "
@@ -84,7 +84,8 @@ _DECLARATIONS: tuple[Param, ...] = (
          "beyond +-2.5 V the valve is at full stroke."),
     # ---------------------------------------------------------------- valve
     flag("deadband_enable", True, VALVE,
-         "Dead-band correction: add the offset that skips the valve's dead band [PAPER]."),
+         "Dead-band correction: add the offset that skips the valve's dead band [PAPER] (with "
+         "linearize_enable)."),
     real("deadband_lo_v", "V", 4.37, 0.0, 10.0, VALVE,
          "Lower edge of the valve's dead band: below it the valve opens to reel out [PAPER]."),
     real("deadband_hi_v", "V", 7.12, 0.0, 10.0, VALVE,
@@ -98,7 +99,12 @@ _DECLARATIONS: tuple[Param, ...] = (
          "Highest valve control voltage (output limit; PVE supply 10 V [ASSUMED])."),
     # ---------------------------------------------------------------- linearization
     flag("linearize_enable", True, LINEARIZE,
-         "Nonlinear-gain correction: invert the measured speed/voltage curve [PAPER Fig. 2]."),
+         "The paper's signal modifiers, both: dead-band correction (deadband_enable) and "
+         "nonlinear-gain correction (gain_correction_enable); 0 drives the valve with the "
+         "PID's linear-model voltage around the neutral, as if it were a servo valve."),
+    flag("gain_correction_enable", True, LINEARIZE,
+         "Nonlinear-gain correction: invert the measured speed/voltage curve [PAPER Fig. 2] "
+         "(with linearize_enable)."),
     real("gain_lin_rps_per_v", "rps/V", 1.8, 0.1, 50.0, LINEARIZE,
          "Measured gain inside the linear range, = the linear model the PID assumes [PAPER: "
          "-2 V meant -3.6 rps]."),
@@ -205,13 +211,15 @@ def _gain_table(v: Mapping[str, float | int]) -> GainCorrParams:
     n = round(2 * GAIN_AXIS_V * 4096 / (1 << GAIN_DX_LOG2)) + 1
     x0 = -q(GAIN_AXIS_V, 12)
     table = tuple(q(inverse_gain_v((x0 + (i << GAIN_DX_LOG2)) / 4096, v), 12) for i in range(n))
-    return GainCorrParams(int(v["linearize_enable"]), x0, GAIN_DX_LOG2, table)
+    enable = int(v["linearize_enable"] and v["gain_correction_enable"])
+    return GainCorrParams(enable, x0, GAIN_DX_LOG2, table)
 
 
 def _deadband(v: Mapping[str, float | int]) -> DeadBandParams:
     lo, hi, blend = v["deadband_lo_v"], v["deadband_hi_v"], v["deadband_blend_v"]
     half = (hi - lo) / 2
-    return DeadBandParams(int(v["deadband_enable"]), q(lo, 16), q(hi, 16), q((lo + hi) / 2, 16),
+    enable = int(v["linearize_enable"] and v["deadband_enable"])
+    return DeadBandParams(enable, q(lo, 16), q(hi, 16), q((lo + hi) / 2, 16),
                           q(blend, 16), q((half + blend) / blend, 8))
 
 

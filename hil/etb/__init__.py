@@ -12,12 +12,12 @@ from hil.targets import Target, TargetOption
 from plant_emulator.etb import PLANT
 
 
-def plot_run(*args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+def plot_run(trace, path, title, states, values) -> None:  # type: ignore[no-untyped-def]
     """``hil.etb.plot.plot_run``, imported when a plot is drawn: the node processes never draw,
     and matplotlib is the largest import of a child's start-up (seconds in a software VM)."""
     from hil.etb.plot import plot_run as draw
 
-    draw(*args, **kwargs)
+    draw(trace, path, title, states)
 
 
 TARGET = Target(

@@ -48,7 +48,7 @@ def metrics(trace: Trace, values: dict, states: dict, plant: dict | None) -> dic
             "final_pos_mm": final_mm}
 
 
-def plot(trace: Trace, path: Path, title: str, states: dict) -> None:
+def plot(trace: Trace, path: Path, title: str, states: dict, values: dict) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

@@ -35,6 +35,10 @@ def _run(*more: str) -> tuple[str, ...]:
     return ("run", "etb", "--duration", "0.2", "--out", "{d}/o", *more)
 
 
+def _wrun(*more: str) -> tuple[str, ...]:
+    return ("run", "winch", "--duration", "0.2", "--out", "{d}/o", *more)
+
+
 def _csv(text: str) -> dict[str, str]:
     return {"p.csv": text}
 
@@ -228,6 +232,28 @@ CASES = [
     Case("dbc-is-a-directory", _run(), "etb.dbc", env=DBC, setup=_dbc_is_dir),
     Case("dbc-missing-message", _run(), "ETB_SENSORS", env=DBC,
          setup=_dbc_dir("{ETB}".replace("{ETB}", "VERSION \"\"\n"))),
+    # --- the winch (and two targets on one bus)
+    Case("winch-unknown-profile", _wrun("--profile", "tsunami"), "tsunami"),
+    Case("winch-csv-bad-header", _wrun("--profile-csv", "{d}/p.csv"), "t_s,heave_m",
+         files=_csv("t_s,setpoint_pct\n0,0\n1,0.5\n")),
+    Case("winch-csv-not-a-number", _wrun("--profile-csv", "{d}/p.csv"), "p.csv",
+         files=_csv("t_s,heave_m\n0,0\n1,high\n")),
+    Case("winch-csv-beyond-range", _wrun("--profile-csv", "{d}/p.csv"), "p.csv",
+         files=_csv("t_s,heave_m\n0,0\n1,40\n")),
+    Case("winch-hs-out-of-range", _wrun("--profile", "jonswap", "--hs", "-1"), "hs"),
+    Case("winch-tp-on-testcase", _wrun("--profile", "testcase", "--tp", "9"), "tp"),
+    Case("winch-set-out-of-range", _wrun("--set", "dither_hz=900"), "dither_hz"),
+    Case("winch-set-deadband-inverted", _wrun("--set", "deadband_lo_v=8"), "deadband"),
+    Case("winch-plant-out-of-range", _wrun(*PLANT), "drum_diameter_m",
+         files=_plant("drum_diameter_m = -1")),
+    Case("winch-fault-etb-only", _wrun("--fault", "tps2-offset:5@0.1"), "tps2-offset"),
+    Case("winch-fault-bad-value", _wrun("--fault", "spool-stuck:x@0.1"), "spool-stuck"),
+    Case("etb-fault-winch-only", _run("--fault", "load-step:500@0.1"), "load-step"),
+    Case("system-unknown-member-set", ("run", "etb+winch", "--duration", "0.2", "--out",
+                                       "{d}/o", "--set", "boat.x=1"), "boat.x=1"),
+    Case("system-member-bad-set", ("run", "etb+winch", "--duration", "0.2", "--out", "{d}/o",
+                                   "--set", "winch.dither_hz=900"), "dither_hz"),
+    Case("characterize-unknown-experiment", ("characterize", "winch", "wobble"), "wobble"),
     # --- the other commands
     Case("busload-unknown-target", ("busload", "boat"), "boat"),
     Case("params-unknown-target", ("params", "boat"), "boat"),

@@ -102,8 +102,10 @@ def test_gain_correction_makes_the_measured_curve_linear() -> None:
         assert w == pytest.approx(1.8 * u, abs=0.01 + 0.005 * abs(u))
     w = measured_speed_rps(gain_correct(cal.gain, round(-2 * Q16)) / Q16, v)
     assert w == pytest.approx(-3.6, abs=0.02)
-    off = build_calibration({"linearize_enable": 0})
-    assert gain_correct(off.gain, 12345) == 12345
+    for off in ({"linearize_enable": 0}, {"gain_correction_enable": 0}):
+        assert gain_correct(build_calibration(off).gain, 12345) == 12345
+    raw = build_calibration({"linearize_enable": 0}).deadband
+    assert deadband_correct(raw, 0) == raw.mid_q16 and not raw.enable
 
 
 def test_delay_line_gives_the_heave_200_ms_ago_interpolated() -> None:
