@@ -64,20 +64,71 @@ def frame_bits(dlc: int, worst_case: bool, extended: bool = False) -> int:
     return bits
 
 
+# CAN FD (ISO 11898-1:2015), base format, bit-rate switch on. Arbitration phase at the nominal
+# rate: SOF 1 + ID 11 + RRS 1 + IDE 1 + FDF 1 + res 1 + BRS 1 = 17 bits (29-bit id: + SRR 1 +
+# 18 id bits = 36). Data phase, from the BRS sample point to the CRC delimiter: ESI 1 + DLC 4 +
+# data 8n, then the stuff count 4 (3 bits + parity) and CRC 17 (n <= 16) or 21 (n > 16) with
+# their fixed stuff bits, one before the stuff count and one after every 4 bits:
+# ceil((4 + crc) / 4). Back at the nominal rate: CRC delimiter 1 + ACK 1 + ACK delimiter 1 +
+# EOF 7 + intermission 3 = 13. Dynamic stuffing covers SOF .. data; its worst case
+# floor((g - 1) / 4) of those g bits is split by phase: floor((arb - 1) / 4) at the nominal
+# rate, the rest at the data rate.
+_FD_ARB_BASE = 17
+_FD_ARB_EXT = 36
+_FD_HEAD_DATA = 5  # ESI + DLC
+_FD_TAIL_NOMINAL = 13
+FD_DATA_BITRATE_DEFAULT = 5_000_000  # 1 / 5 Mbit/s: a common automotive CAN FD setting
+
+
+@functools.cache
+def fd_frame_bits(dlc: int, worst_case: bool, data_ratio: float, extended: bool = False
+                  ) -> float:
+    """Time one CAN FD data frame (bit-rate switch on) of ``dlc`` <= 64 bytes occupies, in bits
+    of the nominal rate: the arbitration and tail bits, plus the data phase's bits divided by
+    ``data_ratio`` (data bit rate / nominal bit rate; derivation beside the constants)."""
+    if dlc < 0 or dlc > 64:
+        raise ValueError(f"CAN FD dlc must be 0..64 bytes, got {dlc}")
+    if data_ratio < 1.0:
+        raise ValueError(f"the data phase is at least as fast as arbitration, got {data_ratio}")
+    arb = _FD_ARB_EXT if extended else _FD_ARB_BASE
+    crc = 17 if dlc <= 16 else 21
+    data = _FD_HEAD_DATA + 8 * dlc + 4 + crc + -(-(4 + crc) // 4)
+    nominal = arb + _FD_TAIL_NOMINAL
+    if worst_case:
+        stuff_arb = (arb - 1) // 4
+        stuff_all = (arb + _FD_HEAD_DATA + 8 * dlc - 1) // 4
+        nominal += stuff_arb
+        data += stuff_all - stuff_arb
+    return nominal + data / data_ratio
+
+
+def frame_cost_bits(dlc: int, worst_case: bool, extended: bool = False,
+                    fd_data_ratio: float | None = None) -> float:
+    """Nominal-rate bits of a classic frame (``fd_data_ratio`` None) or a CAN FD one."""
+    if fd_data_ratio is None:
+        return frame_bits(dlc, worst_case, extended)
+    return fd_frame_bits(dlc, worst_case, fd_data_ratio, extended)
+
+
 def bus_load_from_dbc(
     spec: BusSpec,
     bitrate: int = CAN_BITRATE_DEFAULT,
     lockstep: bool = True,
     worst_case: bool = True,
+    fd_data_bitrate: int | None = None,
 ) -> dict[str, Any]:
     """Planned load of every cyclic message of the bus ``spec`` (``GenMsgCycleTime`` > 0).
 
     The bench's frames (``BENCH_SYNC``) only exist in lockstep mode, so they are counted only
     when ``lockstep``.
     Messages without a cycle time are event-driven and left out (listed in ``not_cyclic``).
+    ``fd_data_bitrate``: every frame is CAN FD with bit-rate switch, its data phase at that
+    rate (None: classic CAN).
     Returns ``{"rows": [...], "total_pct", "bits_per_s", "bitrate", "worst_case", "lockstep",
-    "not_cyclic"}``; each row has ``name, id, dlc, cycle_ms, bits, frames_per_s, load_pct``.
+    "not_cyclic", "fd_data_bitrate"}``; each row has ``name, id, dlc, cycle_ms, bits,
+    frames_per_s, load_pct``.
     """
+    ratio = None if fd_data_bitrate is None else fd_data_bitrate / bitrate
     rows: list[dict[str, Any]] = []
     not_cyclic: list[str] = []
     for m in spec:
@@ -86,7 +137,7 @@ def bus_load_from_dbc(
         if not m.cycle_ms:
             not_cyclic.append(m.name)
             continue
-        bits = frame_bits(m.length, worst_case, False)  # the DBCs have 11-bit ids only
+        bits = frame_cost_bits(m.length, worst_case, False, ratio)  # 11-bit ids only
         frames_per_s = 1000.0 / m.cycle_ms
         rows.append(
             {
@@ -108,6 +159,7 @@ def bus_load_from_dbc(
         "worst_case": worst_case,
         "lockstep": lockstep,
         "not_cyclic": not_cyclic,
+        "fd_data_bitrate": fd_data_bitrate,
     }
 
 

@@ -16,15 +16,15 @@ from pathlib import Path
 
 import can
 
-from canlayer.busload import BusLoadMeter, frame_bits
+from canlayer.busload import BusLoadMeter, frame_cost_bits
 from canlayer.timebase import TICK_S
 
 BITRATE = 1_000_000
 
 
 @functools.cache
-def _frame_time_s(dlc: int, extended: bool) -> float:
-    return frame_bits(dlc, True, extended) / BITRATE
+def _frame_time_s(dlc: int, extended: bool, fd_data_ratio: float | None = None) -> float:
+    return frame_cost_bits(dlc, True, extended, fd_data_ratio) / BITRATE
 
 
 class FrameLog:
@@ -43,8 +43,12 @@ class FrameLog:
     place counts as foreign, the accepted one as own: the count stays right.)"""
 
     def __init__(self, path: Path | None, channel: str, lockstep: bool,
-                 known_ids: frozenset[int] | None = None) -> None:
+                 known_ids: frozenset[int] | None = None,
+                 fd_data_bitrate: int | None = None) -> None:
+        """``fd_data_bitrate``: a CAN FD bus (bit-rate switch); its FD frames' data phase runs
+        at this rate (the timeline and the measured load count them so)."""
         self.lockstep = lockstep
+        self.fd_data_ratio = None if fd_data_bitrate is None else fd_data_bitrate / BITRATE
         self.channel = channel
         self.known_ids = known_ids
         self._writer = can.CanutilsLogWriter(str(path), channel=channel) if path else None
@@ -53,14 +57,16 @@ class FrameLog:
         self.count = 0
         self.foreign = 0
         self.meter = BusLoadMeter()
-        self._costs: dict[tuple[int, bool], tuple[float, int]] = {}
+        self._costs: dict[tuple[int, bool, bool], tuple[float, float]] = {}
         self._heads: dict[int, str] = {}  # " channel ID#" of the common line, per id
 
-    def _cost(self, dlc: int, extended: bool) -> tuple[float, int]:
+    def _cost(self, dlc: int, extended: bool, fd: bool) -> tuple[float, float]:
         """(bus time s, bits for the meter) of a frame, computed once per kind into ``_costs``
         (a frame the meter cannot count raises as ``frame_bits`` does)."""
-        c = self._costs[(dlc, extended)] = (_frame_time_s(dlc, extended),
-                                            frame_bits(dlc, self.meter.worst_case, extended))
+        ratio = self.fd_data_ratio if fd else None
+        c = self._costs[(dlc, extended, fd)] = (
+            _frame_time_s(dlc, extended, ratio),
+            frame_cost_bits(dlc, self.meter.worst_case, extended, ratio))
         return c
 
     def _stamp(self, msg: can.Message, k: int, is_rx: bool, own: bool = True) -> None:
@@ -75,7 +81,8 @@ class FrameLog:
             if not t > t_free:  # max(t_free, t), the first on a tie, as max() gives it
                 t = t_free
             if own:
-                cost = self._costs.get((msg.dlc, ext)) or self._cost(msg.dlc, ext)
+                kind = (msg.dlc, ext, msg.is_fd)
+                cost = self._costs.get(kind) or self._cost(*kind)
                 self._t_free_s = t + cost[0]
         else:
             t = msg.timestamp if msg.timestamp else time.time()
@@ -85,7 +92,8 @@ class FrameLog:
         self.count += 1
         if own:
             if not self.lockstep:
-                cost = self._costs.get((msg.dlc, ext)) or self._cost(msg.dlc, ext)
+                kind = (msg.dlc, ext, msg.is_fd)
+                cost = self._costs.get(kind) or self._cost(*kind)
             self.meter.add_bits(t, cost[1])
         else:
             self.foreign += 1

@@ -20,3 +20,10 @@ def data_frame(arbitration_id: int, data: bytearray) -> can.Message:
     """``can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)``: an
     11-bit data frame (timestamp 0, no channel, ``dlc`` the data's length, ``is_rx`` True)."""
     return can.Message(0.0, arbitration_id, False, False, False, None, None, data)
+
+
+def fd_frame(arbitration_id: int, data: bytearray) -> can.Message:
+    """The same as a CAN FD frame with bit-rate switch (``is_fd``, ``bitrate_switch``): a bus
+    configured for CAN FD carries every frame so."""
+    return can.Message(0.0, arbitration_id, False, False, False, None, None, data, True, True,
+                       True)

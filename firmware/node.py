@@ -33,7 +33,7 @@ from canlayer import checked
 from canlayer.com import AttrBinding, ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError, MessageSpec, SyncTick
 from canlayer.e2e import E2E_OK, E2ERxState, e2e_check
-from canlayer.message import data_frame
+from canlayer.message import data_frame, fd_frame
 from canlayer.params import ParamSet
 from canlayer.rxaudit import ConflictLog
 from canlayer.timebase import TICK_US
@@ -135,6 +135,7 @@ class EcuNode:
     cal: Any
     stop_at_tick: int | None = None  # fault ecu-stop@T: the ECU goes silent from this tick
     hang_at_tick: int | None = None  # fault ecu-hang@T: the firmware task never returns
+    fd: bool = False  # a CAN FD bus: the ECU sends FD frames (bit-rate switch), the same data
     app: Any = field(init=False)
     executive: Executive = field(init=False)
 
@@ -216,7 +217,8 @@ class EcuNode:
             return []
         self.executive.tick()
         self.conflicts.poll(self.executive.tick_count - 1)
-        return [data_frame(fid, data) for fid, data in self.tx.out]
+        make = fd_frame if self.fd else data_frame
+        return [make(fid, data) for fid, data in self.tx.out]
 
     def report(self) -> dict:
         """What the run's metrics need from the ECU, as JSON-ready values."""
@@ -266,6 +268,7 @@ class EcuNode:
 
 def make_ecu(definition: EcuDefinition, spec: BusSpec,
              overrides: Mapping[str, object] | None = None,
-             stop_at_tick: int | None = None, hang_at_tick: int | None = None) -> EcuNode:
+             stop_at_tick: int | None = None, hang_at_tick: int | None = None,
+             fd: bool = False) -> EcuNode:
     return EcuNode(definition, spec, definition.build_calibration(overrides), stop_at_tick,
-                   hang_at_tick)
+                   hang_at_tick, fd)

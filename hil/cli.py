@@ -71,6 +71,10 @@ def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
                         help="realtime mode's real-time means (SCHED_FIFO, a CPU per node, "
                              "mlockall, no garbage collection in the loop): auto (default: "
                              "every one the host permits, a note names the others) or off")
+        tp.add_argument("--can-fd", type=float, default=0.0, metavar="MBIT_S",
+                        help="run the bus as CAN FD, every frame with bit-rate switch, the data "
+                             "phase at MBIT_S Mbit/s (arbitration 1 Mbit/s); 0: classic CAN "
+                             "(default)")
         tp.add_argument("--no-plot", action="store_true", help="skip plot.png and timing.png")
         tp.add_argument("--json", action="store_true", help="print all metrics as JSON")
     _add_system_runs(tsub, targets)
@@ -107,8 +111,23 @@ def _add_system_runs(tsub: argparse._SubParsersAction, targets: dict) -> None:
         sp.add_argument("--out", default="out/run",
                         help="output directory: OUT/<target>/ per member, OUT/frames.log and "
                              "OUT/metrics.json for the bus (default out/run)")
+        sp.add_argument("--can-fd", type=float, default=5.0, metavar="MBIT_S",
+                        help="CAN FD data phase in Mbit/s, every frame with bit-rate switch "
+                             "(default 5: two 1 kHz loops take 77 %% of classic CAN at 1 "
+                             "Mbit/s, worst case); 0: classic CAN")
         sp.add_argument("--no-plot", action="store_true", help="skip the members' plot.png")
         sp.add_argument("--json", action="store_true", help="print all metrics as JSON")
+
+
+def fd_bitrate(mbit_s: float) -> int | None:
+    """``--can-fd MBIT_S``: the data phase's bit rate (None: 0, classic CAN)."""
+    import math
+
+    from hil.config import RunError
+
+    if not math.isfinite(mbit_s) or mbit_s < 0:
+        raise RunError(f"bad --can-fd {mbit_s!r}: Mbit/s of the data phase expected (0: classic)")
+    return None if mbit_s == 0 else round(mbit_s * 1e6)
 
 
 def _member_items(items: list[str], sep: str, what: str, members: list[str]
@@ -140,7 +159,8 @@ def _cmd_run_system(args: argparse.Namespace) -> int:
     sc = SystemConfig(members=members, profiles=profiles, sets=sets, faults=faults,
                       duration_s=args.duration, mode=args.mode, transport=args.transport,
                       channel=args.channel, seed=args.seed, out=args.out,
-                      plot=not args.no_plot, share_bus=args.share_bus)
+                      plot=not args.no_plot, share_bus=args.share_bus,
+                      fd_data_bitrate=fd_bitrate(args.can_fd))
     m = run_system(sc, announce=True)
     if args.json:
         print(json.dumps(m, indent=2))
@@ -155,7 +175,10 @@ def _cmd_run_system(args: argparse.Namespace) -> int:
         ct = m["cross_talk"][member]
         print(f"  {'foreign ids filtered':22s} ECU {ct['ecu_filtered_foreign_ids']}, "
               f"plant {ct['plant_filtered_foreign_ids']}")
-    print(f"bus_load_dbc_pct         {m['bus_load_dbc_pct']:.2f}")
+    fd = m["can_fd_data_bitrate"]
+    bus = f"CAN FD 1/{fd / 1e6:g} Mbit/s" if fd else "classic CAN 1 Mbit/s"
+    print(f"bus_load_dbc_pct         {m['bus_load_dbc_pct']:.2f} ({bus}, worst case; classic "
+          f"CAN: {m['bus_load_dbc_pct_classic']:.2f})")
     print(f"realtime_factor          {m['realtime_factor']:.3f}")
     print(f"results in {args.out}/ (metrics.json, frames.log, bus.dbc, "
           f"{', '.join(f'{x}/' for x in members)})")
@@ -352,7 +375,10 @@ def _main(argv: list[str] | None) -> int:
     bd.add_argument("--to-pct", type=float, default=80.0)
     bd.add_argument("--duty-max", type=float, default=0.9)
     bl = sub.add_parser("busload", help="bus load of a target's DBCs at 1 Mbit/s")
-    bl.add_argument("target", nargs="?", default="etb", choices=sorted(targets))
+    bl.add_argument("target", nargs="?", default="etb",
+                    choices=sorted(targets) + systems(targets))
+    bl.add_argument("--can-fd", type=float, default=0.0, metavar="MBIT_S",
+                    help="CAN FD with bit-rate switch, data phase MBIT_S Mbit/s (0: classic)")
     for cmd, what, toml_help in (
             ("params", "calibration", "the full default calibration as a TOML file (for --cal)"),
             ("plant-params", "plant", "the full default plant as a TOML file (for hil run "
@@ -426,11 +452,14 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
     if args.cmd == "busload":
         from canlayer.busload import bus_load_from_dbc
 
-        spec = targets[args.target].bus_spec()
+        names = args.target.split("+")
+        spec = targets[names[0]].bus_spec([targets[n] for n in names[1:]])
+        fd = fd_bitrate(args.can_fd)
+        bus = f"CAN FD 1/{fd / 1e6:g} Mbit/s" if fd else "1 Mbit/s"
         for lockstep in (True, False):
-            r = bus_load_from_dbc(spec, lockstep=lockstep)
+            r = bus_load_from_dbc(spec, lockstep=lockstep, fd_data_bitrate=fd)
             print(f"{'lockstep' if lockstep else 'realtime'}: {r['total_pct']:.2f} % "
-                  "worst case at 1 Mbit/s")
+                  f"worst case at {bus}")
         return 0
     if args.cmd in ("params", "plant-params"):
         import shutil
@@ -490,7 +519,7 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
         channel=args.channel, seed=args.seed, options=options, profile_args=profile_args,
         sets=parse_sets(args.sets), cal=cal, cal_file=args.cal, plant=plant, plant_file=plant_file,
         faults=args.faults, out=args.out, plot=not args.no_plot, share_bus=args.share_bus,
-        rt=args.rt,
+        rt=args.rt, fd_data_bitrate=fd_bitrate(args.can_fd),
     )
     m = run(cfg, announce=True)  # a failed or interrupted run raises after writing results
     if args.json:

@@ -59,6 +59,12 @@ class RunConfig:
     # a member of a run of several targets on one bus (``hil run etb+winch``, hil.system): the
     # other members, whose DBCs make up the bus with this target's
     bus_targets: list[str] = field(default_factory=list)
+    # CAN FD: every frame with bit-rate switch, the data phase at this rate (None: classic CAN)
+    fd_data_bitrate: int | None = None
+
+    @property
+    def fd(self) -> bool:
+        return self.fd_data_bitrate is not None
 
     @property
     def rt_wanted(self) -> bool:
@@ -167,6 +173,9 @@ def validate(cfg: RunConfig) -> tuple[Target, Sequence[float], BusSpec]:
     if n_ticks(cfg) < 1:
         raise RunError(f"bad --duration {cfg.duration_s!r}: at least one tick "
                        f"({TICK_S * 1000:g} ms) expected")
+    if cfg.fd_data_bitrate is not None and not 1_000_000 <= cfg.fd_data_bitrate <= 8_000_000:
+        raise RunError(f"bad --can-fd {cfg.fd_data_bitrate / 1e6:g}: a data phase of 1 to 8 "
+                       "Mbit/s expected (0: classic CAN)")
     if cfg.seed < 0:
         raise RunError(f"bad --seed {cfg.seed}: an integer >= 0 expected")
     if not cfg.out.strip():

@@ -60,7 +60,7 @@ def _run(role: str, rundir: Path, stop: threading.Event) -> int:
         cfg = SystemConfig.load(rundir).member_config_first()
     else:
         cfg = RunConfig.load(rundir)
-    bus = open_bus(cfg.interface, cfg.channel)
+    bus = open_bus(cfg.interface, cfg.channel, fd=cfg.fd)
 
     runner_gone = [False]
 

@@ -71,7 +71,7 @@ class EcuSession:
         self.cfg = cfg
         self.n = n_ticks(cfg)
         self.ecu = make_ecu(target.ecu, cfg.bus_spec(), cfg.calibration_overrides(target),
-                            ecu_stop_tick(faults), ecu_stop_tick(faults, "ecu-hang"))
+                            ecu_stop_tick(faults), ecu_stop_tick(faults, "ecu-hang"), cfg.fd)
         self.path = Path(cfg.out) / ECU_REPORT
         self.after_watchdog = after_watchdog
         self.record: dict = {}
@@ -168,9 +168,9 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
     faults = cfg.parsed_faults(target)
     bench = target.plant.build_bench(spec, setpoints, cfg.seed, cfg.plant)
     node = PlantNode(target.plant, spec, bench, setpoints, faults, cfg.lockstep,
-                     trace_dir=rundir / TRACE_PARTS)
+                     trace_dir=rundir / TRACE_PARTS, fd=cfg.fd)
     log = FrameLog(rundir / "frames.log", cfg.channel or "hil0", cfg.lockstep,
-                   frozenset(spec.by_id))
+                   frozenset(spec.by_id), cfg.fd_data_bitrate)
     shadow = ShadowReceiver(cfg) if cfg.lockstep else None
     means, record = _means(rt_apply)
     if ready is not None:

@@ -101,7 +101,8 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
     shadow = plant.get("shadow") or {}
     sim_s = plant["plant"]["ticks"] * TICK_S
     measured = plant.get("bus_load_measured") or {}
-    dbc_load = bus_load_from_dbc(spec, lockstep=cfg.lockstep)
+    dbc_load = bus_load_from_dbc(spec, lockstep=cfg.lockstep,
+                                 fd_data_bitrate=cfg.fd_data_bitrate)
     return {
         **own,
         **loop_timing("ecu", eloop),
@@ -128,6 +129,7 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "loop_median_us": eloop.get("loop_median_us"),
         "bus_load_pct": measured.get("max_pct", dbc_load["total_pct"]),
         "bus_load_dbc_pct": dbc_load["total_pct"],
+        "can_fd_data_bitrate": cfg.fd_data_bitrate,
         "frames_rejected": e["rejected_crc"] + e["rejected_counter"],
         "frames_rejected_crc": e["rejected_crc"],
         "frames_rejected_counter": e["rejected_counter"],

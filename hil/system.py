@@ -28,7 +28,7 @@ from pathlib import Path
 
 import can
 
-from canlayer.busload import bus_load_from_dbc
+from canlayer.busload import FD_DATA_BITRATE_DEFAULT, bus_load_from_dbc
 from canlayer.framelog import FrameLog
 from canlayer.timebase import TICK_S
 from canlayer.transport.virtual import VirtualBus
@@ -82,6 +82,8 @@ class SystemConfig:
     interface: str = ""
     plot: bool = True
     share_bus: bool = False
+    # CAN FD by default: two 1 kHz loops do not fit classic CAN at 1 Mbit/s (77 % worst case)
+    fd_data_bitrate: int | None = FD_DATA_BITRATE_DEFAULT
 
     @property
     def name(self) -> str:
@@ -108,7 +110,7 @@ class SystemConfig:
             mode=self.mode, transport=self.transport, channel=self.channel, seed=self.seed,
             sets=dict(self.sets.get(member, {})), faults=list(self.faults.get(member, [])),
             out=str(self.member_dir(member)), interface=self.interface, plot=self.plot,
-            share_bus=self.share_bus,
+            share_bus=self.share_bus, fd_data_bitrate=self.fd_data_bitrate,
             bus_targets=[m for m in self.members if m != member])
 
 
@@ -152,9 +154,10 @@ def run_plant_group_node(sc: SystemConfig, bus: can.BusABC, stop: threading.Even
         bench = target.plant.build_bench(spec, setpoints, cfg.seed, cfg.plant)
         nodes.append(PlantNode(target.plant, spec, bench, setpoints, cfg.parsed_faults(target),
                                cfg.lockstep, trace_dir=sc.member_dir(cfg.target) / TRACE_PARTS,
-                               sync=i == 0))
+                               sync=i == 0, fd=cfg.fd))
     group = PlantGroup(nodes)
-    log = FrameLog(Path(sc.out) / "frames.log", sc.channel or "hil0", True, frozenset(spec.by_id))
+    log = FrameLog(Path(sc.out) / "frames.log", sc.channel or "hil0", True,
+                   frozenset(spec.by_id), sc.fd_data_bitrate)
     stops = [t for c in cfgs if (t := ecu_stop_tick(c.parsed_faults())) is not None]
     means, record = _means(rt_apply)
     if ready is not None:
@@ -224,12 +227,15 @@ def cross_talk(m: dict) -> dict:
 def bus_metrics(sc: SystemConfig, cfgs: Sequence[RunConfig], members: dict[str, dict]) -> dict:
     """What belongs to the bus, not to a member: load, frames, the cross-talk filtered."""
     spec = cfgs[0].bus_spec()
-    planned = bus_load_from_dbc(spec, lockstep=True)
+    planned = bus_load_from_dbc(spec, lockstep=True, fd_data_bitrate=sc.fd_data_bitrate)
+    classic = bus_load_from_dbc(spec, lockstep=True)
     first = next(iter(members.values()), {})
     return {
         "target": sc.name,
         "members": members,
         "bus_load_dbc_pct": planned["total_pct"],
+        "bus_load_dbc_pct_classic": classic["total_pct"],
+        "can_fd_data_bitrate": sc.fd_data_bitrate,
         "bus_load_pct": first.get("bus_load_pct"),
         "frames_logged": first.get("frames_logged"),
         "realtime_factor": first.get("realtime_factor"),

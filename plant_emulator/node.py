@@ -32,7 +32,7 @@ import numpy as np
 from canlayer.com import ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError, SyncTick
 from canlayer.e2e import COUNTER_MASK
-from canlayer.message import data_frame
+from canlayer.message import data_frame, fd_frame
 from canlayer.params import CalibrationError, ParamSet, Value
 from canlayer.rxaudit import ConflictLog
 from plant_emulator.faults import Fault, FaultPlan
@@ -102,9 +102,11 @@ def _corrupt_position(spec: BusSpec, message: str) -> tuple[int, int]:
 class PlantNode:
     def __init__(self, definition: PlantDefinition, spec: BusSpec, bench: Bench,
                  setpoints: Sequence[float], faults: list[Fault], lockstep: bool,
-                 trace_dir: Path | None = None, sync: bool = True) -> None:
+                 trace_dir: Path | None = None, sync: bool = True, fd: bool = False) -> None:
         """``sync``: in lockstep this node sends the bench's ``BENCH_SYNC`` (one node of a
-        :class:`PlantGroup` does, the others not)."""
+        :class:`PlantGroup` does, the others not); ``fd``: a CAN FD bus, the node sends FD
+        frames (bit-rate switch)."""
+        self._make_frame = fd_frame if fd else data_frame
         self.definition = definition
         self.bench = bench
         self.n_ticks = len(setpoints)
@@ -189,7 +191,7 @@ class PlantNode:
                 continue
             data = self._frame(m, k)
             if data is not None:
-                out.append(data_frame(m.layout.frame_id, data))
+                out.append(self._make_frame(m.layout.frame_id, data))
         self.sent += len(out)
         return out
 

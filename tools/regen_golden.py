@@ -1,7 +1,8 @@
 """Regenerate the golden lockstep traces (only on purpose; say why in the commit message).
 
     python tools/regen_golden.py            # every golden trace
-    python tools/regen_golden.py adaptive   # one of them, by its name in GOLDENS
+    python tools/regen_golden.py adaptive   # one of them, by its name in GOLDENS or
+                                            # SYSTEM_GOLDENS
 """
 
 from __future__ import annotations
@@ -24,14 +25,33 @@ GOLDENS: dict[str, tuple[str, dict]] = {
     "adaptive": ("etb_sine_adaptive_seed3.log",
                  dict(profile="sine", duration_s=2.0, seed=3,
                       options={"compensation": "adaptive"}, sets={"adapt_init": "zero"})),
+    # the winch PID with dither, dead-band and gain correction on the test case
+    # (tests/winch/test_winch_runs.py)
+    "winch": ("winch_testcase_seed0.log",
+              dict(target="winch", profile="testcase", duration_s=2.0, seed=0)),
+}
+
+# name -> (file, SystemConfig keywords): both ECUs and their plants on one CAN FD bus
+# (tests/platform/test_system.py); the whole log is compared, timestamps included
+SYSTEM_GOLDENS: dict[str, tuple[str, dict]] = {
+    "etb+winch": ("etb_winch_seed5.log",
+                  dict(members=["etb", "winch"], profiles={"etb": "staircase", "winch": "testcase"},
+                       duration_s=1.5, seed=5)),
 }
 
 
 def main(names: list[str]) -> None:
-    for name in names or list(GOLDENS):
-        file, kw = GOLDENS[name]
+    from hil.system import SystemConfig, run_system
+
+    for name in names or [*GOLDENS, *SYSTEM_GOLDENS]:
         with tempfile.TemporaryDirectory() as tmp:
-            run(RunConfig(transport="virtual", channel="golden", out=tmp, plot=False, **kw))
+            if name in SYSTEM_GOLDENS:
+                file, kw = SYSTEM_GOLDENS[name]
+                run_system(SystemConfig(transport="virtual", channel="golden", out=tmp,
+                                        plot=False, **kw))
+            else:
+                file, kw = GOLDENS[name]
+                run(RunConfig(transport="virtual", channel="golden", out=tmp, plot=False, **kw))
             shutil.copy(Path(tmp) / "frames.log", GOLDEN_DIR / file)
         print(f"wrote {GOLDEN_DIR / file}")
 

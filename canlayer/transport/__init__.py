@@ -203,12 +203,17 @@ def _resolve_auto(channel: str | None) -> BusChoice:
     return BusChoice("unixcan", channel, False, note)
 
 
-def open_bus(interface: str, channel: str, receive_own_messages: bool = False) -> can.BusABC:
-    """Open a python-can bus; any failure becomes a one-line :class:`TransportError`."""
+def open_bus(interface: str, channel: str, receive_own_messages: bool = False,
+             fd: bool = False) -> can.BusABC:
+    """Open a python-can bus; any failure becomes a one-line :class:`TransportError`.
+    ``fd``: the bus carries CAN FD frames (SocketCAN: the socket's ``CAN_RAW_FD_FRAMES``, the
+    interface needs the FD MTU 72; unixcan and virtual carry them always)."""
     _refuse_network(interface)
+    extra = {"fd": True} if fd and interface == "socketcan" else {}
     try:
         return can.Bus(
-            interface=interface, channel=channel, receive_own_messages=receive_own_messages
+            interface=interface, channel=channel, receive_own_messages=receive_own_messages,
+            **extra,
         )
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         text = " ".join(str(exc).split()) or type(exc).__name__

@@ -55,7 +55,8 @@ def test_a_python_can_member_on_the_virtual_channel_sees_every_frame(tmp_path):
     assert len(seen) > 4 * 300
 
 
-@pytest.mark.parametrize("name", sorted(GOLDENS))
+@pytest.mark.parametrize("name", sorted(n for n, (_, kw) in GOLDENS.items()
+                                         if kw.get("target", "etb") == "etb"))
 def test_golden_trace(tmp_path, name):
     """Regenerate on purpose only: python tools/regen_golden.py NAME (and say why in the
     commit). ``adaptive``: the online estimator from zero knowledge driving the compensator."""

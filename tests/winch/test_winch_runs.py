@@ -109,3 +109,17 @@ def test_load_step_is_a_disturbance_the_pid_rejects(tmp_path: Path) -> None:
     extra = np.abs(_error_cm(tmp_path / "h") - _error_cm(tmp_path / "b"))
     assert extra[11_000:12_000].max() > 0.5  # it shows ...
     assert extra[15_000:].max() < 0.2  # ... and is rejected
+
+
+def test_golden_trace(tmp_path: Path) -> None:
+    """Regenerate on purpose only: python tools/regen_golden.py winch (and say why in the
+    commit)."""
+    from tools.regen_golden import GOLDEN_DIR, GOLDENS
+
+    file, kw = GOLDENS["winch"]
+    run(RunConfig(transport="virtual", out=str(tmp_path / "g"), plot=False, **kw))
+
+    def payloads(p: Path) -> list[tuple[str, str]]:
+        return [tuple(line.split()[2].split("#", 1)) for line in p.read_text().splitlines()]
+
+    assert payloads(tmp_path / "g" / "frames.log") == payloads(GOLDEN_DIR / file)
