@@ -450,13 +450,33 @@ def check_injections(work: Path, bus: Bus) -> tuple[list[str], int]:
     return problems, n_inconclusive
 
 
+def check_system(work: Path) -> list[str]:
+    """The etb+winch run on CAN FD over vcan0 against the same run on the unix transport: each
+    member's trace equal, the frame logs equal line for line but the channel, every frame FD."""
+    vcan, unix = work / "sys_vcan", work / "sys_unix"
+    problems = []
+    for member in ("etb", "winch"):
+        diff = trace_diff(vcan / member / "trace.npz", unix / member / "trace.npz")
+        if diff:
+            problems.append(f"etb+winch on vcan0: {member}'s trace differs from unix: {diff}")
+    a, b = ([line.split()[2] for line in (d / "frames.log").read_text().splitlines()]
+            for d in (vcan, unix))  # ID##FLAGSDATA, an FD frame's candump -L word
+    if a != b:
+        problems.append(f"etb+winch: vcan0's frames.log ({len(a)} frames) differs from unix's "
+                        f"({len(b)})")
+    if not a or not all("##" in w for w in a):
+        problems.append("etb+winch on vcan0: not every frame of frames.log is CAN FD")
+    return problems
+
+
 def check_all(work: Path, target: str = "etb") -> int:
     bus = bus_of(get_target(target))
     problems: list[str] = []
     n_inconclusive = 0
     checks = (("clean run", lambda: check_clean(work)),
               ("decode", lambda: check_decode(work, bus, REPO / "dbc" / "etb.dbc")),
-              ("canplayer", lambda: check_canplayer(work)))
+              ("canplayer", lambda: check_canplayer(work)),
+              ("etb+winch on CAN FD", lambda: check_system(work)))
     for name, check in checks:
         try:
             problems += check()

@@ -8,7 +8,8 @@
 #   3. hil run etb --transport socketcan (lockstep) with `candump -L vcan0` capturing the bus and
 #      the README's `candump -L vcan0 | cantools decode dbc/etb.dbc` decoding it
 #   4. canplayer -I run_unix/frames.log vcan0=CHANNEL (the unix run's log; CHANNEL its name there)
-#   5. the same lockstep run once per injection run of `tools/vcan_check.py plan` (from the
+#   5. hil run etb+winch --transport socketcan: both targets on vcan0 as one CAN FD bus (MTU 72)
+#   6. the same lockstep run once per injection run of `tools/vcan_check.py plan` (from the
 #      DBC files, four runs): cangen/cansend put random, 29-bit, remote, wrong-length, error and
 #      bad-E2E frames on vcan0 while it goes
 # and then, back on the host, `tools/vcan_check.py check` compares: candump saw exactly the
@@ -56,9 +57,14 @@ HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb $scenario --transport unix
   --channel vcanref --no-plot --out "$work/run_unix" >"$work/run_unix.out" 2>&1 \
   || { echo "vcan-vm: the unix run failed"; tail -5 "$work/run_unix.out"; exit 1; }
 "$py" tools/vcan_check.py plan "$work/plan.txt" || exit 1
+# both targets on one CAN FD bus: the unix reference of the run inside
+sys_scenario="--duration 0.4 --seed 4"
+HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb+winch $sys_scenario --transport unix \
+  --channel vcansys --no-plot --out "$work/sys_unix" >"$work/sys_unix.out" 2>&1 \
+  || { echo "vcan-vm: the unix etb+winch run failed"; tail -5 "$work/sys_unix.out"; exit 1; }
 
-{ printf 'repo=%q work=%q py=%q scenario=%q inj_scenario=%q inj_end=%q\n' "$repo" "$work" \
-    "$py" "$scenario" "$inj_scenario" "$inj_end"
+{ printf 'repo=%q work=%q py=%q scenario=%q inj_scenario=%q inj_end=%q sys_scenario=%q\n' \
+    "$repo" "$work" "$py" "$scenario" "$inj_scenario" "$inj_end" "$sys_scenario"
   cat <<'INSIDE'
 set -u
 cd "$repo"
@@ -76,7 +82,9 @@ settle() {
     sleep 0.5
   done
 }
-modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 || exit 10
+# MTU 72: vcan0 carries CAN FD frames too (the etb+winch run); classic frames are unchanged
+modprobe vcan && ip link add dev vcan0 type vcan && ip link set vcan0 mtu 72 \
+  && ip link set up vcan0 || exit 10
 # readers here are slow (software emulation): a 16 MiB receive buffer per socket, so that
 # candump, or a pipe into a cantools that is still starting, loses no frame
 sysctl -qw net.core.rmem_max=16777216 net.core.rmem_default=16777216
@@ -124,6 +132,12 @@ echo $? >"$work/canplayer.rc"
 settle "$work/replay.log"
 kill -INT $dump; wait $dump
 stamp canplayer
+
+# both ECUs and plants on vcan0 as one CAN FD bus (1/5 Mbit/s, every frame FD)
+"$py" -m hil.cli run etb+winch $sys_scenario --transport socketcan --channel vcan0 --no-plot \
+  --out "$work/sys_vcan" >"$work/sys.out" 2>&1
+echo $? >"$work/sys.rc"
+stamp etb+winch-fd
 
 # foreign frames: the injection scenario once clean, then once per injection run of the plan,
 # the injection started once the run is ticking (its quiet-bus check is behind it: the plant
@@ -179,6 +193,9 @@ echo "--- hil run etb --transport socketcan --channel vcan0 (lockstep, in the VM
 cat "$work/run.out" | grep -vE "simulated," | head -n 20
 [ "$(cat "$work/run.rc" 2>/dev/null)" = 0 ] || fail=1
 [ "$(cat "$work/canplayer.rc" 2>/dev/null)" = 0 ] || { echo "canplayer failed:"; cat "$work/canplayer.out"; fail=1; }
+echo "--- hil run etb+winch --transport socketcan --channel vcan0 (CAN FD, lockstep, in the VM)"
+grep -vE "simulated," "$work/sys.out" | tail -n 4
+[ "$(cat "$work/sys.rc" 2>/dev/null)" = 0 ] || fail=1
 echo "--- host: candump vs frames.log, the unix transport, decode, canplayer, foreign frames"
 "$py" tools/vcan_check.py check "$work" || fail=1
 echo "--- cantools decode of the first candump frames"

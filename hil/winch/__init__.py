@@ -34,7 +34,7 @@ TARGET = Target(
     metrics=winch_metrics,
     plot=plot_run,
     key_metrics=("track_err_std_cm", "track_err_max_cm", "track_err_std_rev", "max_speed_rps",
-                 "mean_power_in_w"),
+                 "hysteresis_width_v", "mean_power_in_w"),
     profile_options=(
         ProfileOption("hs", "hs_m", "jonswap: significant wave height Hs, m (default 2)"),
         ProfileOption("tp", "tp_s", "jonswap: peak period Tp, s (default 9)"),

@@ -23,7 +23,8 @@ was the end of its records: ours runs to the end of the run).
   ``|line_speed_m_s|``), ``mean_power_in_w`` (mean pump power ``power_in_w``) and
   ``energy_in_kj`` (its sum times 1 ms).
 * ``hysteresis_width_v``: the valve's hysteresis from the run when it is a quasi-static
-  voltage ramp (``characterize``), else None: :func:`hysteresis_width_v` on ``valve_v`` and
+  voltage ramp (``characterize``), else None: :func:`hysteresis_width_v` on ``corr_v`` (the
+  ECU's corrected voltage, the dead band skipped and before the dither) and
   ``speed_rps`` averaged over bins of ticks (at most ``HYST_MAX_SAMPLES`` bins).
 
 Values that cannot be computed (no evaluated tick) are None. The paper's results are
@@ -65,7 +66,7 @@ SP_DELAY_MS_DEFAULT = 200  # the calibration's default sp_delay_ms (REFERENCE 3:
 DRUM_DIAMETER_M_DEFAULT = 0.446  # 16 in drum (REFERENCE 3)
 
 COLUMNS = ("t_ms", "sp_rev", "pos_rev", "ecu_state", "speed_rps", "line_speed_m_s",
-           "power_in_w", "valve_v")
+           "power_in_w", "corr_v")
 
 
 def delay_ticks(values: Mapping[str, Any]) -> int:
@@ -180,7 +181,7 @@ def winch_metrics(trace: Trace, values: Mapping[str, Any], states: Mapping[str, 
         speed_max = max(speed_max, float(np.max(np.abs(c["speed_rps"]))))
         line_max = max(line_max, float(np.max(np.abs(c["line_speed_m_s"]))))
         power_sum.append(float(np.sum(c["power_in_w"], dtype=np.float64)))
-        bins.feed(c["valve_v"], c["speed_rps"])
+        bins.feed(c["corr_v"], c["speed_rps"])
     std = err.std
     energy_j = math.fsum(power_sum) * TICK_S
     return {

@@ -9,8 +9,8 @@ INIT (grey) and LIMP (red) periods are shaded on every panel. A private ``Figure
 rather than pyplot: the global backend is never changed.
 
 The trace is read in chunks and a long run drawn from per-bin minimum/maximum envelopes stroked
-in pieces (as ``hil.etb.plot``, whose small helpers are repeated here so that one target's plot
-does not import the other target): a run of any length is drawn in bounded memory.
+in pieces (``hil.plotting``, shared with the throttle's plot): a run of any length is drawn in
+bounded memory.
 """
 
 from __future__ import annotations
@@ -24,10 +24,19 @@ from typing import Any
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
+from hil.plotting import (
+    FIG_DPI,
+    FIG_SIZE_IN,
+    any_per_bin,
+    bin_rows_for,
+    draw_line,
+    envelope_indices,
+    joined,
+    spans,
+)
 from hil.winch.metrics import SP_DELAY_MS_DEFAULT, delay_ticks, delayed_chunks
 from plant_emulator.trace import CHUNK_ROWS, Trace
 
@@ -39,45 +48,6 @@ LINE_KEYS = ("ref_rev", "pos_rev", "err_rev", "valve_v")
 M_PER_REV = math.pi * 0.446  # the paper's right axis: 16 in (0.446 m) drum [m/rev]
 DEAD_BAND_V = (4.37, 7.12)  # the paper's valve dead band (REFERENCE 3) [V]
 SHADES = {"INIT": ("0.6", 0.25), "LIMP": ("#ff9999", 0.35)}  # state: (colour, alpha)
-FIG_SIZE_IN = (16.0, 10.0)
-FIG_DPI = 100  # 1600 x 1000 px
-MAX_POINTS = 20_000  # ticks up to which every tick is drawn
-ENVELOPE_BINS = 2 * round(FIG_SIZE_IN[0] * FIG_DPI)  # a longer run: 2 bins per pixel column
-PIECE_POINTS = 200  # an envelope is stroked in pieces of this many points
-
-
-def bin_rows_for(n_rows: int) -> int:
-    """Ticks per bin: 1 up to ``MAX_POINTS`` ticks, else as many as make ``ENVELOPE_BINS``."""
-    return 1 if n_rows <= MAX_POINTS else -(-n_rows // ENVELOPE_BINS)
-
-
-def envelope_indices(y: np.ndarray, bin_rows: int) -> np.ndarray:
-    """Each bin's minimum and maximum sample in time order (every sample for 1-tick bins)."""
-    if bin_rows == 1:
-        return np.arange(len(y))
-    pad = (-len(y)) % bin_rows
-    bins = np.pad(y, (0, pad), mode="edge").reshape(-1, bin_rows)
-    lo, hi = bins.argmin(axis=1), bins.argmax(axis=1)
-    first = np.arange(len(bins)) * bin_rows
-    return np.column_stack((first + np.minimum(lo, hi), first + np.maximum(lo, hi))).ravel()
-
-
-def any_per_bin(flags: np.ndarray, bin_rows: int) -> np.ndarray:
-    pad = (-len(flags)) % bin_rows
-    return np.pad(flags, (0, pad)).reshape(-1, bin_rows).any(axis=1)
-
-
-def spans(t_s: np.ndarray, on: np.ndarray) -> list[tuple[float, float]]:
-    """``(start, end)`` [s] of the runs of ``on``, each to the next sample's time."""
-    if t_s.size == 0 or not on.any():
-        return []
-    dt = float(np.median(np.diff(t_s))) if t_s.size > 1 else 0.001
-    d = np.diff(np.concatenate(([0], on.astype(np.int8), [0])))
-    t_end = np.concatenate((t_s, [t_s[-1] + dt]))
-    return [(float(t_s[a]), float(t_end[b]))
-            for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True)]
-
-
 @dataclass(frozen=True)
 class Decimated:
     """What is drawn: each line's ``(t_s, y)`` samples, the shaded ``(state, start, end)``
@@ -87,10 +57,6 @@ class Decimated:
     lines: dict[str, tuple[np.ndarray, np.ndarray]]
     shaded: list[tuple[str, float, float]]
     t_ends_s: tuple[float, ...]
-
-
-def _joined(parts: list[np.ndarray]) -> np.ndarray:
-    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 def decimated(trace: Trace, states: Mapping[str, int], delay_ticks: int) -> Decimated:
@@ -113,25 +79,14 @@ def decimated(trace: Trace, states: Mapping[str, int], delay_ticks: int) -> Deci
             idx = envelope_indices(c[k], bin_rows)
             ts[k].append(t_s[idx])
             ys[k].append(c[k][idx].astype(np.float64))
-    lines = {k: (_joined(ts[k]), _joined(ys[k])) for k in LINE_KEYS}
-    t_bins = _joined(bin_t)
-    shaded = [(s, a, b) for s in shade for a, b in spans(t_bins, _joined(flags[s]).astype(bool))]
+    lines = {k: (joined(ts[k]), joined(ys[k])) for k in LINE_KEYS}
+    t_bins = joined(bin_t)
+    shaded = [(s, a, b) for s in shade for a, b in spans(t_bins, joined(flags[s]).astype(bool))]
     return Decimated(bin_rows, lines, shaded, t_ends)
 
 
 def _draw(ax: Axes, d: Decimated, key: str, label: str, **style: Any) -> None:
-    """One line: every tick (a short run), or the envelope stroked in pieces (Agg holds the
-    cells of a path it strokes: one zigzag over thousands of bins would take tens of MB)."""
-    t_s, y = d.lines[key]
-    if d.bin_rows == 1:
-        ax.plot(t_s, y, label=label, **style)
-        return
-    ax.plot([], [], label=label, **style)  # the legend's entry
-    xy = np.column_stack((t_s, y))
-    pieces = [xy[i:i + PIECE_POINTS + 1] for i in range(0, max(len(xy) - 1, 1), PIECE_POINTS)]
-    ax.add_collection(LineCollection(pieces, colors=style["color"], linewidths=style["lw"],
-                                     linestyles=style.get("ls", "-")))
-    ax.autoscale_view()
+    draw_line(ax, *d.lines[key], d.bin_rows, label, **style)
 
 
 def _finish(ax: Axes, d: Decimated) -> None:

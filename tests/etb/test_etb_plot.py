@@ -13,16 +13,9 @@ import numpy as np
 import pytest
 from clihelp import REPO
 
-from hil.etb.plot import (
-    ENVELOPE_BINS,
-    MAX_POINTS,
-    TRACE_KEYS,
-    bin_rows_for,
-    decimated,
-    plot_run,
-    state_spans,
-)
+from hil.etb.plot import TRACE_KEYS, decimated, plot_run, state_spans
 from hil.etb.profiles import make_profile
+from hil.plotting import ENVELOPE_BINS, MAX_POINTS, bin_rows_for
 from plant_emulator.trace import ArrayTrace
 
 STATES = {"INIT": 0, "RUN": 1, "LIMP": 2}

@@ -50,7 +50,7 @@ def _trace(duration_s: float = 60.0, delay: int = 200, run_from_s: float = 1.0) 
         "speed_rps": speed,
         "line_speed_m_s": speed * math.pi * 0.446,
         "power_in_w": np.full(n, 250.0),
-        "valve_v": np.where(speed > 0, 7.12, 4.37) + speed / 1.8,
+        "corr_v": speed / 1.8,
     }
 
 
@@ -255,7 +255,7 @@ def test_metrics_find_the_width_of_a_ramp_run() -> None:
     speed = _lagged(_speed_of_spool(_play(v, 0.25)))
     n = v.size
     tr = {c: np.zeros(n) for c in COLUMNS}
-    tr.update(t_ms=np.arange(n, dtype=np.float64), valve_v=v, speed_rps=speed,
+    tr.update(t_ms=np.arange(n, dtype=np.float64), corr_v=v, speed_rps=speed,
               ecu_state=np.full(n, STATES["RUN"], dtype=np.float64))
     m = winch_metrics(ArrayTrace(tr), VALUES, STATES, PLANT)
     assert m["hysteresis_width_v"] == pytest.approx(0.5 + 2 * 0.5 / 24.0, abs=0.005)

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.winch.plot import MAX_POINTS, TRACE_KEYS, decimated, plot_run
+from hil.plotting import MAX_POINTS
+from hil.winch.plot import TRACE_KEYS, decimated, plot_run
 from hil.winch.profiles import make_profile
 from plant_emulator.trace import ArrayTrace
 

@@ -123,3 +123,26 @@ def test_golden_trace(tmp_path: Path) -> None:
         return [tuple(line.split()[2].split("#", 1)) for line in p.read_text().splitlines()]
 
     assert payloads(tmp_path / "g" / "frames.log") == payloads(GOLDEN_DIR / file)
+
+
+def test_cantools_decodes_the_winch_log_and_the_fd_system_log(tmp_path: Path) -> None:
+    """``cantools decode D/bus.dbc < D/frames.log`` decodes every frame of a winch run, and of
+    a CAN FD run of both targets (candump FD lines, ``##``)."""
+    import re
+    import subprocess
+    import sys
+
+    from hil.system import SystemConfig, run_system
+
+    winch(tmp_path, "w", "step", 0.5)
+    run_system(SystemConfig(members=["etb", "winch"], duration_s=0.3, transport="virtual",
+                            out=str(tmp_path / "s"), plot=False))
+    for d, needle in ((tmp_path / "w", "EncoderCount: "), (tmp_path / "s", "ValveVoltage: ")):
+        log = (d / "frames.log").read_text().splitlines()
+        r = subprocess.run([sys.executable, "-m", "cantools", "decode", str(d / "bus.dbc")],
+                           input="\n".join(log) + "\n", capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert "Unknown frame id" not in r.stdout
+        assert len(re.findall(r" ::", r.stdout)) == len(log)
+        assert needle in r.stdout and "EcuState: RUN" in r.stdout
