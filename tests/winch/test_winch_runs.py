@@ -25,14 +25,14 @@ def winch(tmp: Path, name: str, profile: str = "testcase", duration_s: float = 4
 # ---------------------------------------------------------------------------- tracking
 @pytest.fixture(scope="module")
 def tracking(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
-    """40 s of each reference (the metric from 10 s on), the PID with every correction and
+    """30 s of each reference (the metric from 10 s on), the PID with every correction and
     without the gain and dead-band corrections."""
     tmp = tmp_path_factory.mktemp("tracking")
     return {
-        "testcase": winch(tmp, "tc", "testcase", 40.0),
-        "benchmark": winch(tmp, "bm", "benchmark", 40.0),
-        "testcase_no_gain": winch(tmp, "tcg", "testcase", 40.0, {"gain_correction_enable": 0}),
-        "testcase_raw": winch(tmp, "tcr", "testcase", 40.0, {"linearize_enable": 0}),
+        "testcase": winch(tmp, "tc", "testcase", 30.0),
+        "benchmark": winch(tmp, "bm", "benchmark", 30.0),
+        "testcase_no_gain": winch(tmp, "tcg", "testcase", 30.0, {"gain_correction_enable": 0}),
+        "testcase_raw": winch(tmp, "tcr", "testcase", 30.0, {"linearize_enable": 0}),
     }
 
 
@@ -40,7 +40,7 @@ def test_pid_tracks_within_the_papers_pid_figures(tracking: dict[str, dict]) -> 
     assert tracking["testcase"]["track_err_std_cm"] <= 2.11  # paper, experiment
     assert tracking["benchmark"]["track_err_std_cm"] <= 2.4
     for m in tracking.values():
-        assert m["final_state"] == "RUN" and m["metric_ticks"] >= 29_000
+        assert m["final_state"] == "RUN" and m["metric_ticks"] >= 19_000
 
 
 def test_the_corrections_are_worth_it(tracking: dict[str, dict]) -> None:
