@@ -1,5 +1,5 @@
-"""``hil``: the bench's command line (``hil run``, ``hil identify``, ``hil bench``, ``hil bound``,
-``hil busload``, ``hil params``, ``hil plant-params``).
+"""``hil``: the bench's command line (``hil run``, ``hil identify``, ``hil characterize``,
+``hil bench``, ``hil bound``, ``hil busload``, ``hil params``, ``hil plant-params``).
 
 User errors print one ``error: ...`` line and exit with status 2, never a traceback.
 """
