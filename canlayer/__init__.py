@@ -13,6 +13,8 @@ test_import_rule.py`` keeps it so); they import it.
 * ``framelog``  candump ``-L`` recording with the modelled lockstep bus timeline;
 * ``busload``   frame lengths in bits, planned and measured bus load;
 * ``tester``    plays the rest of a bus from the DBC in tests (like ``cantools.tester``);
+* ``image``     flash images of a calibration: the layout declared once with ``construct``, build,
+  parse and check (CRC-32, HMAC-SHA256 tag), the key file (offline and boot code);
 * ``transport`` choosing and opening python-can buses, and the ``unixcan`` interface.
 
 ``codec``, ``e2e`` and ``com`` run inside the ECU's 1 ms tick: integers only (they carry the

@@ -1,5 +1,5 @@
 """``hil``: the bench's command line (``hil run``, ``hil identify``, ``hil bench``, ``hil bound``,
-``hil busload``, ``hil params``, ``hil plant-params``).
+``hil busload``, ``hil params``, ``hil plant-params``, ``hil image``).
 
 User errors print one ``error: ...`` line and exit with status 2, never a traceback.
 """
@@ -239,6 +239,33 @@ def _add_characterize(sub: argparse._SubParsersAction) -> None:
                    help="calibration override in every experiment's run")
 
 
+def _add_image(sub: argparse._SubParsersAction) -> None:
+    from canlayer.image import IMAGE_KINDS, TARGET_IDS
+
+    p = sub.add_parser("image", help="calibration images: build one from a calibration file, "
+                                     "show what one holds")
+    isub = p.add_subparsers(dest="image_cmd", required=True, metavar="COMMAND",
+                            parser_class=_Parser)
+    b = isub.add_parser("build", help="build an image from a calibration file")
+    b.add_argument("--target", required=True, help=f"the ECU: {', '.join(TARGET_IDS)}")
+    b.add_argument("--cal", required=True, metavar="FILE.toml",
+                   help="calibration file (firmware/<target>/default_calibration.toml, or "
+                        "`hil params TARGET --toml`); keys it leaves out keep their defaults")
+    b.add_argument("--version", required=True, metavar="X.Y.Z",
+                   help="software version in the header, each part 0..65535")
+    b.add_argument("--out", required=True, metavar="FILE", help="image file to write")
+    b.add_argument("--key", metavar="FILE",
+                   help="key file for the HMAC-SHA256 tag (default keys/dev.key)")
+    b.add_argument("--kind", default="calibration", choices=tuple(IMAGE_KINDS),
+                   help="image kind in the header (default calibration)")
+    s = isub.add_parser("show", help="decoded header and parameters, CRC and tag status "
+                                     "(exit 1 if a check fails)")
+    s.add_argument("file", metavar="FILE", help="image file")
+    s.add_argument("--key", metavar="FILE",
+                   help="key file the tag is checked with (default keys/dev.key)")
+    s.add_argument("--json", action="store_true", help="print it as JSON")
+
+
 def _cmd_characterize(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
     from hil.calfile import read_calibration
     from hil.config import RunError, parse_sets
@@ -280,7 +307,7 @@ def _interrupt(signum, frame):  # type: ignore[no-untyped-def]
 # What a command imports before it starts anything (most of the start-up time: cantools,
 # python-can, numpy, the targets).
 STARTUP_MODULES = ("hil.targets", "hil.config", "hil.runner", "hil.calfile", "hil.identify",
-                   "hil.etb.identify", "hil.system", "hil.winch.characterize")
+                   "hil.etb.identify", "hil.system", "hil.winch.characterize", "hil.image")
 
 
 def _import_startup_modules() -> None:
@@ -363,6 +390,7 @@ def _main(argv: list[str] | None) -> int:
     _add_run(sub, targets)
     _add_identify(sub)
     _add_characterize(sub)
+    _add_image(sub)
     b = sub.add_parser("bench", help="benchmark: lockstep speed, tick cost, realtime jitter")
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
     b.add_argument("--realtime-duration", type=float, default=60.0, help="realtime run (s)")
@@ -417,6 +445,10 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         return _cmd_characterize(args, targets[args.target])
     if args.cmd == "identify":
         return _cmd_identify(args, targets["etb"])
+    if args.cmd == "image":
+        from hil.image import cmd_build, cmd_show
+
+        return cmd_build(args) if args.image_cmd == "build" else cmd_show(args)
     if args.cmd == "bench":
         from hil.benchmark import run_bench
         from hil.config import MAX_DURATION_S, RunError
