@@ -22,8 +22,9 @@ from ``OUT/runs/NAME/``.
 * ``gain``: dead-band correction on, gain correction off, dither on, the +-2.5 V triangle:
   the speed/voltage curve (both branches averaged), fitted by the calibration's model (linear
   to a knee, steeper beyond, symmetric); then the same triangle with the correction on, whose
-  speed is compared with the linear model ``K u`` (the check that the corrected valve acts as
-  a linear servo valve).
+  speed is compared with the linear model ``K u`` from 0.5 V to 90 % of the amplitude (the
+  check that the corrected valve acts as a linear servo valve; the tips of a triangle show the
+  play's turnaround, not the curve).
 * ``efficiency``: steady states at line speeds +-0.25 .. 3 m/s and the paper's four loads
   (``plant_emulator.winch.model.efficiency_sweep``), beside the paper's figures.
 * ``all``: the four; the measured dead band and gain go into ``OUT/calibration.toml``
@@ -50,7 +51,11 @@ RAMP_AMP_V = 2.5  # corrected voltage: past the knee (1.68 V) to near the pump's
 DEADBAND_RAMP_AMP_V = 4.2  # around the band's centre 5.745 V: 1.55 .. 9.95 V of 0..10 V
 EDGE_FIT_RPS = (0.15, 1.5)  # the speeds fitted just outside the band, each side
 GAIN_FIT_MAX_FRACTION = 0.95  # of the top speed: the pump's flow limit is not the valve's gain
-LINEAR_CHECK_MIN_V = 0.5  # the linearity check's relative error from |u| >= this
+LINEAR_CHECK_MIN_V = 0.5  # the linearity check's relative error from |u| >= this ...
+# ... up to this fraction of the triangle's amplitude: at its tips the falling branch has not
+# yet crossed the play (the residual hysteresis, 5.55 rps/V steep beyond the knee), so the two
+# branches' mean there is the rising branch's, not the valve's curve
+LINEAR_CHECK_MAX_FRACTION = 0.9
 PAPER = {
     "dither_top_speed_gain": 0.10,  # "a 1[0] % increase in the maximum angular velocity"
     "deadband_lo_v": 4.37, "deadband_hi_v": 7.12,
@@ -63,11 +68,12 @@ COLUMNS = ("t_ms", "ecu_state", "corr_v", "pid_v", "speed_rps")
 Progress = Callable[[str], None]
 
 
-def _ramp(icfg: IdentifyConfig, name: str, overrides: Mapping[str, Any]) -> dict[str, np.ndarray]:
-    """One triangle through the HIL: the heave reference is flat (the test routine ignores it);
-    returns the trace (the first tick of RUN on)."""
-    t = np.array([0.0, RAMP_PERIOD_S])
-    ov = {"control_mode": "ramp_test", "ramp_period_s": RAMP_PERIOD_S, **overrides}
+def _ramp(icfg: IdentifyConfig, name: str, overrides: Mapping[str, Any],
+          period_s: float) -> dict[str, np.ndarray]:
+    """One triangle of ``period_s`` through the HIL: the heave reference is flat (the test
+    routine ignores it); returns the trace (the first tick of RUN on)."""
+    t = np.array([0.0, period_s])
+    ov = {"control_mode": "ramp_test", "ramp_period_s": period_s, **overrides}
     tr = run_experiment(icfg, name, t, np.zeros(2), ov, COLUMNS)
     run = tr["ecu_state"] == 1
     return {k: v[run] for k, v in tr.items()}
@@ -86,11 +92,11 @@ def _branch_mean(u: np.ndarray, w: np.ndarray, grid: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- experiments
-def hysteresis(icfg: IdentifyConfig) -> dict:
+def hysteresis(icfg: IdentifyConfig, period_s: float = RAMP_PERIOD_S) -> dict:
     off = _ramp(icfg, "hysteresis_dither_off", {"dither_enable": 0, "gain_correction_enable": 0,
-                                                "ramp_amp_v": RAMP_AMP_V})
+                                                "ramp_amp_v": RAMP_AMP_V}, period_s)
     on = _ramp(icfg, "hysteresis_dither_on", {"dither_enable": 1, "gain_correction_enable": 0,
-                                              "ramp_amp_v": RAMP_AMP_V})
+                                              "ramp_amp_v": RAMP_AMP_V}, period_s)
     res = {}
     for name, tr in (("dither_off", off), ("dither_on", on)):
         width = hysteresis_width_v(tr["corr_v"], tr["speed_rps"])
@@ -121,8 +127,10 @@ def _edge_v(v: np.ndarray, w: np.ndarray, side: int) -> float:
     return float(np.mean(edges))
 
 
-def deadband(icfg: IdentifyConfig, base: Mapping[str, Any]) -> dict:
-    tr = _ramp(icfg, "deadband", {"linearize_enable": 0, "ramp_amp_v": DEADBAND_RAMP_AMP_V})
+def deadband(icfg: IdentifyConfig, base: Mapping[str, Any],
+             period_s: float = RAMP_PERIOD_S) -> dict:
+    tr = _ramp(icfg, "deadband", {"linearize_enable": 0, "ramp_amp_v": DEADBAND_RAMP_AMP_V},
+               period_s)
     mid = (float(base["deadband_lo_v"]) + float(base["deadband_hi_v"])) / 2
     v = mid + tr["corr_v"]  # correction off: the valve voltage before the dither
     lo, hi = _edge_v(v, tr["speed_rps"], -1), _edge_v(v, tr["speed_rps"], +1)
@@ -148,17 +156,19 @@ def fit_gain(u: np.ndarray, w: np.ndarray) -> dict[str, float]:
     return {"gain_lin_rps_per_v": g1, "gain_knee_v": knee, "gain_hi_rps_per_v": g2}
 
 
-def gain(icfg: IdentifyConfig, cal: Mapping[str, Any], k_lin: float) -> dict:
+def gain(icfg: IdentifyConfig, cal: Mapping[str, Any], k_lin: float,
+         period_s: float = RAMP_PERIOD_S) -> dict:
     grid = np.linspace(-RAMP_AMP_V, RAMP_AMP_V, 201)
     raw = _ramp(icfg, "gain_uncorrected", {**cal, "gain_correction_enable": 0,
-                                           "ramp_amp_v": RAMP_AMP_V})
+                                           "ramp_amp_v": RAMP_AMP_V}, period_s)
     w_raw = _branch_mean(raw["corr_v"], raw["speed_rps"], grid)
     fit = fit_gain(grid, w_raw)
     lin = _ramp(icfg, "gain_corrected", {**cal, **fit, "gain_correction_enable": 1,
-                                         "ramp_amp_v": RAMP_AMP_V})
+                                         "ramp_amp_v": RAMP_AMP_V}, period_s)
     w_lin = _branch_mean(lin["pid_v"], lin["speed_rps"], grid)
     want = fit["gain_lin_rps_per_v"] * grid
-    big = (np.abs(grid) >= LINEAR_CHECK_MIN_V) & np.isfinite(w_lin)
+    big = ((np.abs(grid) >= LINEAR_CHECK_MIN_V) & np.isfinite(w_lin)
+           & (np.abs(grid) <= LINEAR_CHECK_MAX_FRACTION * RAMP_AMP_V))
     top = float(np.nanmax(np.abs(want)))
     return {**fit,
             "speed_at_minus_2v_rps": float(np.interp(-2.0, grid, w_raw)),
@@ -166,7 +176,8 @@ def gain(icfg: IdentifyConfig, cal: Mapping[str, Any], k_lin: float) -> dict:
                                                  / np.abs(want[big]))) * 100.0,
             "linear_max_error_pct_of_full_scale":
                 float(np.nanmax(np.abs(w_lin - want))) / top * 100.0,
-            "linear_check_from_v": LINEAR_CHECK_MIN_V, "k_lin_paper": k_lin,
+            "linear_check_from_v": LINEAR_CHECK_MIN_V,
+            "linear_check_to_v": LINEAR_CHECK_MAX_FRACTION * RAMP_AMP_V, "k_lin_paper": k_lin,
             "_curves": {"grid": grid, "uncorrected": w_raw, "corrected": w_lin}}
 
 
@@ -189,8 +200,10 @@ def efficiency(plant: Mapping[str, Any] | None) -> dict:
 
 
 # ---------------------------------------------------------------------------- the command
-def run_characterize(which: str, icfg: IdentifyConfig, progress: Progress) -> dict:
-    """Run ``which`` (one of ``CHOICES``); writes the outputs of the module docstring."""
+def run_characterize(which: str, icfg: IdentifyConfig, progress: Progress,
+                     ramp_period_s: float = RAMP_PERIOD_S) -> dict:
+    """Run ``which`` (one of ``CHOICES``), the valve's triangles ``ramp_period_s`` long;
+    writes the outputs of the module docstring."""
     from firmware.winch.calibration import PARAMS
 
     out = Path(icfg.out)
@@ -201,12 +214,12 @@ def run_characterize(which: str, icfg: IdentifyConfig, progress: Progress) -> di
     for name in todo:
         progress(f"characterize {name} ...")
         if name == "hysteresis":
-            res[name] = hysteresis(icfg)
+            res[name] = hysteresis(icfg, ramp_period_s)
         elif name == "deadband":
-            res[name] = deadband(icfg, base)
+            res[name] = deadband(icfg, base, ramp_period_s)
             measured.update({k: res[name][k] for k in ("deadband_lo_v", "deadband_hi_v")})
         elif name == "gain":
-            res[name] = gain(icfg, measured, float(base["gain_lin_rps_per_v"]))
+            res[name] = gain(icfg, measured, float(base["gain_lin_rps_per_v"]), ramp_period_s)
             measured.update({k: res[name][k] for k in
                              ("gain_lin_rps_per_v", "gain_knee_v", "gain_hi_rps_per_v")})
         else:

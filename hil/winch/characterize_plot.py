@@ -56,7 +56,7 @@ def _gain(r: Mapping[str, Any], ax: Any) -> None:
     ax.plot(g, k * g, "k--", lw=1, label=f"linear response {k:.2f} rps/V")
     ax.plot(g, c["corrected"], color="C0",
             label=f"with the gain correction (max error {r['linear_max_error_pct']:.1f} % "
-                  f"from |u| >= {r['linear_check_from_v']:g} V)")
+                  f"for {r['linear_check_from_v']:g} <= |u| <= {r['linear_check_to_v']:g} V)")
     for x in (-r["gain_knee_v"], r["gain_knee_v"]):
         ax.axvline(x, color="0.6", ls=":")
     ax.plot([-2.0, -2.0], [-3.6, -4.8], "ko", ms=4, label="paper: -2 V linear -3.6 rps, "

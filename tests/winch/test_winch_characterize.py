@@ -18,7 +18,9 @@ from plant_emulator.winch.params import DEFAULT_WINCH
 def result(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     out = tmp_path_factory.mktemp("characterize")
     icfg = IdentifyConfig(target="winch", out=str(out), transport="virtual")
-    return run_characterize("all", icfg, lambda line: None), out
+    # 20 s triangles (the command's are 40 s): still quasi-static, 60 speed time constants a
+    # quarter, and half the suite's time
+    return run_characterize("all", icfg, lambda line: None, ramp_period_s=20.0), out
 
 
 def test_dither_halves_the_hysteresis_and_lets_the_spool_travel_further(
