@@ -219,6 +219,12 @@ def sweep_channel(channel: str) -> None:
         os.rmdir(channel_dir(channel))
 
 
+# A member ending with frames queued for a slow reader (a logger under load) hands them over for
+# at most this long before it closes: a realtime run's last ticks reach a logger that joined it.
+SHUTDOWN_FLUSH_S = 1.0
+SHUTDOWN_FLUSH_POLL_S = 0.001
+
+
 class UnixCanBus(can.BusABC):
     """CAN bus over Unix-domain datagram sockets in a shared directory (see module docstring).
 
@@ -641,9 +647,15 @@ class UnixCanBus(can.BusABC):
         """Nothing to flush: send() returns only once every member has the frame queued."""
 
     def shutdown(self) -> None:
-        """Close and unlink the own socket; remove the channel directory if we were last."""
+        """Hand the frames still queued for slow members over (for at most
+        ``SHUTDOWN_FLUSH_S``: a member that reads on gets every frame this one sent, also when
+        it ends right after its last send), then close and unlink the own socket; remove the
+        channel directory if we were last."""
         if self._is_shutdown:
             return
+        deadline = time.monotonic() + SHUTDOWN_FLUSH_S
+        while self.flush_tx() and time.monotonic() < deadline:
+            time.sleep(SHUTDOWN_FLUSH_POLL_S)
         super().shutdown()
         with self._tx_lock:
             self._finalizer()

@@ -810,3 +810,28 @@ def test_message_parameter_order_is_python_cans():
     b = can.Message(arbitration_id=0x123, data=bytearray(b"\x01\x02"), is_extended_id=False)
     assert all(getattr(a, f) == getattr(b, f) for f in MESSAGE_PARAMS if f != "check")
     assert type(a.data) is bytearray and a.dlc == 2 and a.is_rx
+
+
+def test_a_member_that_ends_hands_its_queued_frames_to_a_slow_reader() -> None:
+    """A realtime sender queues frames for a member that does not read yet (``timeout=0``);
+    when it shuts down right after its last send, the reader still gets every one of them
+    (a logger on a loaded host got a run's frames but its last ticks')."""
+    reader = UnixCanBus("slowreader")
+    sender = UnixCanBus("slowreader")
+    sent = [can.Message(arbitration_id=0x123, data=[i % 256, i // 256], is_extended_id=False)
+            for i in range(200)]
+    for m in sent:
+        sender.send(m, timeout=0.0)  # far more than the reader's socket queue holds
+    got: list[bytes] = []
+
+    def read_late() -> None:
+        time.sleep(0.05)
+        while (m := reader.recv(timeout=0.5)) is not None:
+            got.append(bytes(m.data))
+
+    t = threading.Thread(target=read_late)
+    t.start()
+    sender.shutdown()
+    t.join(timeout=10)
+    reader.shutdown()
+    assert got == [bytes(m.data) for m in sent]
