@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from canlayer.timebase import TICK_S
+from hil.setpoints import CHUNK_TICKS, Evaluator, Setpoints  # noqa: F401
 
 __all__ = [
     "PROFILES",
@@ -95,10 +96,6 @@ def n_ticks(duration_s: float) -> int:
     if n < 1:
         raise ProfileError(f"duration must be at least 1 ms, got {duration_s!r} s")
     return n
-
-
-Evaluator = Callable[[np.ndarray], np.ndarray]
-"""Setpoints at an array of tick indices (random access: a run takes them in chunks)."""
 
 
 def _with_hold(hold_pct: float, body: Callable[[np.ndarray], np.ndarray]) -> Evaluator:
@@ -298,37 +295,6 @@ _MAKERS: dict[str, Callable[[int, int], Evaluator]] = {
     "random": _random,
     "track": _track,
 }
-
-CHUNK_TICKS = 8192
-
-
-class Setpoints:
-    """One setpoint per tick, generated in chunks of ``CHUNK_TICKS`` on demand: a run of any
-    length holds one chunk, never the whole profile. ``sp[k]`` is tick ``k``'s setpoint;
-    ``len(sp)`` the run's ticks; ``sp.array()`` the whole profile (tests, small runs)."""
-
-    def __init__(self, evaluate: Evaluator, n: int) -> None:
-        self.evaluate = evaluate
-        self.n = n
-        self._k0 = 0
-        self._chunk = np.zeros(0)
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __getitem__(self, k: int) -> float:
-        i = k - self._k0
-        if not 0 <= i < len(self._chunk):
-            if not 0 <= k < self.n:
-                raise IndexError(k)
-            self._k0 = k
-            self._chunk = self.evaluate(np.arange(k, min(k + CHUNK_TICKS, self.n)))
-            i = 0
-        return float(self._chunk[i])
-
-    def array(self) -> np.ndarray:
-        return np.ascontiguousarray(self.evaluate(np.arange(self.n)), dtype=np.float64)
-
 
 def _seed(seed: object) -> int:
     try:
