@@ -16,6 +16,10 @@ Conventions read from the DBC (each refused with one :class:`DbcError` line if v
 * ``HilTickEnd`` (message attribute, 1): the last frame its sender transmits in each tick; in
   lockstep the receiving side waits for it (the plant for the ECU's actuation, the ECU for the
   bench's sync). At most one per sender.
+* ``DiagRole`` (message enum attribute ``PhysReq``, ``PhysResp``, ``FuncReq``): a UDS channel
+  (ISO-TP frames, event-driven, no E2E): an ECU's physical request and response ids and the
+  bus's functional request id (``BusSpec.diag_ids``). They are not COM messages: the per-node
+  sets below leave them out.
 * Senders (``BO_ ... NODE``) and signal receivers give each node's TX and RX sets.
 * Value tables (``VAL_``) name enum values, e.g. ``EcuState``.
 * Every scale is a power of two with offset 0, so raw values are the firmware's Q values.
@@ -49,6 +53,8 @@ ROLE_CRC = "Crc"
 ROLE_COUNTER = "Counter"
 DATA_ID_ATTR = "E2E_DataId"
 TICK_END_ATTR = "HilTickEnd"
+DIAG_ATTR = "DiagRole"
+DIAG_PHYS_REQ, DIAG_PHYS_RESP, DIAG_FUNC_REQ = "PhysReq", "PhysResp", "FuncReq"
 SYNC_TICK_SIGNAL = "SyncTickHigh"  # BENCH_SYNC: the tick's bits above the E2E counter
 
 
@@ -139,12 +145,13 @@ def _attr(obj: Message | Signal, name: str) -> int | None:
     return int(dbc.attributes[name].value)
 
 
-def _role(db: Database, signal: Signal) -> str | None:
-    """``Crc``, ``Counter`` or None from the signal's ``E2E_Role`` enum attribute."""
-    value = _attr(signal, ROLE_ATTR)
+def _role(db: Database, obj: Signal | Message, attr: str = ROLE_ATTR) -> str | None:
+    """The label of an enum attribute (``E2E_Role`` of a signal: ``Crc``, ``Counter``;
+    ``DiagRole`` of a message), None if unset or ``None``."""
+    value = _attr(obj, attr)
     if value is None:
         return None
-    definition = db.dbc.attribute_definitions.get(ROLE_ATTR) if db.dbc else None
+    definition = db.dbc.attribute_definitions.get(attr) if db.dbc else None
     choices = list(definition.choices or []) if definition is not None else []
     label = choices[value] if 0 <= value < len(choices) else None
     return None if label in (None, "None") else label
@@ -180,6 +187,7 @@ class MessageSpec:
     message: Message
     source: str
     choices: dict[str, dict[int, str]]
+    diag_role: str | None = None  # PhysReq, PhysResp, FuncReq: a UDS channel, not COM
 
     @property
     def signal_names(self) -> tuple[str, ...]:
@@ -216,7 +224,11 @@ def _message_spec(db: Database, m: Message, source: str) -> MessageSpec:
         raise DbcError(f"{m.name}: extended (29-bit) ids are not used on this bench")
     fields = []
     roles: dict[str, int] = {}
-    for i, s in enumerate(m.signals):
+    diag = _role(db, m, DIAG_ATTR)
+    if diag is not None and (_attr(m, DATA_ID_ATTR) or m.cycle_time or m.length != 8):
+        raise DbcError(f"{m.name}: a {DIAG_ATTR} message carries ISO-TP frames: 8 bytes, no "
+                       f"{DATA_ID_ATTR}, no GenMsgCycleTime")
+    for i, s in enumerate(m.signals if diag is None else ()):  # ISO-TP bytes: no COM fields
         if s.byte_order != "little_endian":
             raise DbcError(f"{m.name}.{s.name}: big-endian signals are not supported")
         if s.is_float:
@@ -271,8 +283,9 @@ def _message_spec(db: Database, m: Message, source: str) -> MessageSpec:
         crc_index=crc_index, counter_index=counter_index,
         tick_end=bool(_attr(m, TICK_END_ATTR)), layout=FrameLayout(m.frame_id, m.name, m.length,
                                                                  tuple(fields)),
-        message=m, source=source, choices=choices,
+        message=m, source=source, choices=choices, diag_role=diag,
     )
+
 
 
 class SyncTick:
@@ -371,14 +384,30 @@ class BusSpec:
                            f"({', '.join(self.by_name)})") from None
 
     def sent_by(self, nodes: Iterable[str]) -> list[MessageSpec]:
-        """Messages sent by any of ``nodes``, in DBC order."""
+        """COM messages sent by any of ``nodes``, in DBC order (no ``DiagRole`` message)."""
         ns = set(nodes)
-        return [m for m in self.messages if ns.intersection(m.senders)]
+        return [m for m in self.messages if ns.intersection(m.senders) and m.diag_role is None]
 
     def received_by(self, nodes: Iterable[str]) -> list[MessageSpec]:
-        """Messages with a signal received by any of ``nodes`` (and not sent by them)."""
+        """COM messages with a signal received by any of ``nodes`` (and not sent by them)."""
         ns = set(nodes)
-        return [m for m in self.messages if ns & m.receivers and not ns.intersection(m.senders)]
+        return [m for m in self.messages if ns & m.receivers and not ns.intersection(m.senders)
+                and m.diag_role is None]
+
+    def diag_ids(self, node: str) -> tuple[int, int, int | None]:
+        """``(physical request, physical response, functional request)`` ids of ``node``'s UDS
+        channel: the ``PhysReq`` message it receives, the ``PhysResp`` one it sends, and the
+        bus's ``FuncReq`` (None if the bus has none). DbcError if the node has no channel."""
+        req = [m.frame_id for m in self.messages
+               if m.diag_role == DIAG_PHYS_REQ and node in m.receivers]
+        resp = [m.frame_id for m in self.messages
+                if m.diag_role == DIAG_PHYS_RESP and node in m.senders]
+        func = [m.frame_id for m in self.messages if m.diag_role == DIAG_FUNC_REQ]
+        if len(req) != 1 or len(resp) != 1 or len(func) > 1:
+            raise DbcError(f"node {node}: needs one {DIAG_ATTR} {DIAG_PHYS_REQ} message it "
+                           f"receives and one {DIAG_PHYS_RESP} it sends (found {len(req)} and "
+                           f"{len(resp)}), and at most one {DIAG_FUNC_REQ} on the bus")
+        return req[0], resp[0], func[0] if func else None
 
     def tx_order(self, nodes: Iterable[str]) -> list[MessageSpec]:
         """What ``nodes`` send, in the order a tick sends it: DBC order, tick-end frames last."""

@@ -308,7 +308,7 @@ def _watched_run(d: Path) -> dict:
             assert p.poll() is None, f"{p.args} ended during the run"
         _flush_readers(str(d / "can" / channel))
         names = [f"{m.name}(" for m in cantools.database.load_file(
-            str(REPO / "dbc" / "etb.dbc")).messages]
+            str(REPO / "dbc" / "etb.dbc")).messages if m.cycle_time]  # not the UDS channel
         screen = term.repaint(61, 200, monitor.pid, names)
         os.write(term.master, b"q")  # the monitor's key to quit
         monitor.wait(timeout=TIMEOUT)

@@ -49,8 +49,24 @@ def write(tmp_path: Path, name: str, *messages: tuple[str, str], extra: str = ""
 
 def test_the_shipped_dbcs_follow_the_conventions() -> None:
     spec = etb_spec()
-    assert len(spec) == 9 and set(spec.nodes) >= {"ETB_ECU", "ETB_PLANT", "VEHICLE", "BENCH"}
-    assert all(m.e2e is not None and m.cycle_ticks for m in spec)
+    assert len(spec) == 12 and set(spec.nodes) >= {"ETB_ECU", "ETB_PLANT", "VEHICLE", "BENCH",
+                                                   "TESTER"}
+    com = [m for m in spec if m.diag_role is None]
+    assert len(com) == 9 and all(m.e2e is not None and m.cycle_ticks for m in com)
+    # the UDS channel: ISO-TP frames, event-driven, unprotected, and no COM message
+    assert spec.diag_ids("ETB_ECU") == (0x7E0, 0x7E8, 0x7DF)
+    diag = [m for m in spec if m.diag_role is not None]
+    assert all(m.e2e is None and m.cycle_ticks is None and m.length == 8 for m in diag)
+    assert not {m.name for m in diag} & {m.name for m in spec.sent_by(["ETB_ECU", "TESTER"])
+                                         + spec.received_by(["ETB_ECU", "TESTER"])}
+
+
+def test_a_diag_message_must_look_like_iso_tp(tmp_path: Path) -> None:
+    p = write(tmp_path, "a.dbc", protected(0x100, "M1", 1),
+              extra='BA_DEF_ BO_ "DiagRole" ENUM "None","PhysReq","PhysResp","FuncReq";\n'
+                    'BA_ "DiagRole" BO_ 256 1;\n')
+    with pytest.raises(DbcError, match="M1: a DiagRole message carries ISO-TP frames"):
+        BusSpec([p])
 
 
 def test_a_good_two_file_bus(tmp_path: Path) -> None:
@@ -143,7 +159,7 @@ def test_env_overrides_dbc_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     shutil.copy(REPO / "dbc" / "etb.dbc", tmp_path / "etb.dbc")
     monkeypatch.setenv(DBC_DIR_ENV, str(tmp_path))
     assert dbc_path("etb.dbc") == tmp_path / "etb.dbc"
-    assert len(BusSpec([dbc_path("etb.dbc")])) == 8
+    assert len(BusSpec([dbc_path("etb.dbc")])) == 10  # 8 COM messages and the UDS request and response
     monkeypatch.setenv(DBC_DIR_ENV, str(tmp_path / "empty"))
     with pytest.raises(DbcError, match=DBC_DIR_ENV):
         BusSpec([dbc_path("etb.dbc")])
