@@ -333,7 +333,7 @@ def test_logger_joins_a_live_run(watched_run: dict) -> None:
     logged = _by_id(_frames(watched_run["watch"]))
     run = _by_id(_frames(watched_run["out"] / "frames.log"))
     etb = cantools.database.load_file(str(REPO / "dbc" / "etb.dbc"))
-    assert set(logged) == set(run) == {m.frame_id for m in etb.messages}  # realtime: no sync
+    assert set(logged) == set(run) == {m.frame_id for m in etb.messages if m.cycle_time}  # no sync, no UDS
     for fid, seq in logged.items():
         assert seq == run[fid][len(run[fid]) - len(seq):], f"0x{fid:X}: not a suffix of the log"
     assert_clean_exit(watched_run["logger_err"], [], watched_run["dir"] / "can")
@@ -341,13 +341,13 @@ def test_logger_joins_a_live_run(watched_run: dict) -> None:
 
 def test_cantools_monitor_shows_the_runs_messages(watched_run: dict) -> None:
     """``cantools monitor -i unixcan -c hil0 dbc/etb.dbc`` in a terminal: after the run its
-    screen shows every message of etb.dbc decoded, with the values of frames of this very run,
-    and it quits on q."""
+    screen shows every cyclic message of etb.dbc decoded (the UDS channel is silent without a
+    tester), with the values of frames of this very run, and it quits on q."""
     assert watched_run["monitor_rc"] == 0
     screen = watched_run["screen"]
     db = cantools.database.load_file(str(REPO / "dbc" / "etb.dbc"))
     for m in db.messages:
-        assert f"{m.name}(" in screen, m.name
+        assert (f"{m.name}(" in screen) == bool(m.cycle_time), m.name
     shown = re.findall(r"ETB_SENSORS\(\s*SensorsCrc: (\d+),\s*SensorsCounter: (\d+),\s*"
                        r"Tps1Raw: (\d+) count", screen)
     assert shown, screen[-2000:]
