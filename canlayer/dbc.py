@@ -414,6 +414,11 @@ class BusSpec:
         sent = self.sent_by(nodes)
         return [m for m in sent if not m.tick_end] + [m for m in sent if m.tick_end]
 
+    def live_signals(self, node: str) -> list[tuple[MessageSpec, int]]:
+        """What a workshop tool reads live from ``node`` (UDS 0x22, ``DID_LIVE_BASE + i``): the
+        payload signals of its COM messages, ``(message, signal index)`` in DBC order."""
+        return [(m, i) for m in self.sent_by([node]) for i in m.payload_indices]
+
     def choices(self, message: str, signal: str) -> dict[int, str]:
         """The value table of ``message.signal`` (DbcError if it has none)."""
         table = self[message].choices.get(signal)

@@ -51,7 +51,8 @@ DID_BOOT_COUNT = 0xFD03  # U32: boots of this NVM (every start and every reset)
 DID_BOOT_SOURCE = 0xFD04  # ASCII: what booted, and why a bank was passed over
 DID_PROGRAMMING_ERROR = 0xFD05  # U8 NRC + ASCII reason of the last refused download
 DID_ECU_STATE = 0xFD06  # U8: the application's state (INIT 0, RUN 1, LIMP 2)
-DID_LIVE_BASE = 0xF200  # F200 + i: the i-th signal the ECU sends (``live_dids``), I32 raw
+DID_FREEZE_FRAME = 0xFD10  # in a 0x19 04 snapshot: U32 ms of the first occurrence, I32 value
+DID_LIVE_BASE = 0xF200  # F200 + i: the i-th of ``BusSpec.live_signals(node)``, I32 raw value
 BANK_CODES = {None: 0, "a": 1, "b": 2}
 
 # --------------------------------------------------------------------------- DTCs (0x19, 0x14)
