@@ -1,6 +1,6 @@
 """``hil``: the bench's command line (``hil run``, ``hil identify``, ``hil characterize``,
 ``hil bench``, ``hil bound``, ``hil busload``, ``hil params``, ``hil plant-params``,
-``hil image``).
+``hil image``, ``hil flash``, ``hil diag``).
 
 User errors print one ``error: ...`` line and exit with status 2, never a traceback.
 """
@@ -267,6 +267,51 @@ def _add_image(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--json", action="store_true", help="print it as JSON")
 
 
+def _add_uds_bus(p: argparse.ArgumentParser, targets: list[str]) -> None:
+    """The options ``hil flash`` and ``hil diag`` share: the target and the bus of its ECU."""
+    from canlayer.transport import TRANSPORTS
+    from hil.diag import REQUEST_TIMEOUT_S
+
+    p.add_argument("--target", required=True, metavar="TARGET",
+                   help=f"the ECU: {', '.join(targets)}")
+    p.add_argument("--transport", default="auto",
+                   help=f"{', '.join(TRANSPORTS)} (default auto): the bus of the running ECU")
+    p.add_argument("--channel", default=None,
+                   help="the running ECU's channel (`hil run ... --channel NAME`, or the hil-PID "
+                        "it printed; vcan0 for socketcan)")
+    p.add_argument("--timeout-s", type=float, default=REQUEST_TIMEOUT_S, metavar="S",
+                   help="longest wait for one request's final answer, response-pending "
+                        "answers included (hil flash: also for the ECU's reboot; default "
+                        f"{REQUEST_TIMEOUT_S:g})")
+
+
+def _add_flash(sub: argparse._SubParsersAction) -> None:
+    from canlayer.image import TARGET_IDS
+
+    p = sub.add_parser("flash", help="download a calibration image into a running ECU over "
+                                     "UDS, then check that it booted it")
+    _add_uds_bus(p, list(TARGET_IDS))
+    p.add_argument("--image", required=True, metavar="FILE", help="image (`hil image build`)")
+    p.add_argument("--key", metavar="FILE",
+                   help="key file the seed/key secret comes from (default keys/dev.key)")
+
+
+def _add_diag(sub: argparse._SubParsersAction, targets: dict) -> None:
+    from hil.diag import FIXED_BY_NAME, LIVE_WORD
+
+    p = sub.add_parser("diag", help="workshop tool: read DIDs and live values, read and clear "
+                                    "DTCs over UDS")
+    _add_uds_bus(p, sorted(targets))
+    dsub = p.add_subparsers(dest="diag_cmd", required=True, metavar="COMMAND",
+                            parser_class=_Parser)
+    dsub.add_parser("read-dtc", help="DTCs with status, first occurrence and freeze value")
+    dsub.add_parser("clear-dtc", help="clear every DTC (14 FFFFFF)")
+    r = dsub.add_parser("read", help="read data identifiers (22)")
+    r.add_argument("dids", nargs="+", metavar="DID",
+                   help=f"a number (0xF189), {', '.join(FIXED_BY_NAME)}, {LIVE_WORD} (every "
+                        "live signal) or a live signal (ETB_STATUS.PositionPct)")
+
+
 def _cmd_characterize(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
     from hil.calfile import read_calibration
     from hil.config import RunError, parse_sets
@@ -308,7 +353,8 @@ def _interrupt(signum, frame):  # type: ignore[no-untyped-def]
 # What a command imports before it starts anything (most of the start-up time: cantools,
 # python-can, numpy, the targets).
 STARTUP_MODULES = ("hil.targets", "hil.config", "hil.runner", "hil.calfile", "hil.identify",
-                   "hil.etb.identify", "hil.system", "hil.winch.characterize", "hil.image")
+                   "hil.etb.identify", "hil.system", "hil.winch.characterize", "hil.image",
+                   "hil.diag", "hil.flash")
 
 
 def _import_startup_modules() -> None:
@@ -392,6 +438,8 @@ def _main(argv: list[str] | None) -> int:
     _add_identify(sub)
     _add_characterize(sub)
     _add_image(sub)
+    _add_flash(sub)
+    _add_diag(sub, targets)
     b = sub.add_parser("bench", help="benchmark: lockstep speed, tick cost, realtime jitter")
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
     b.add_argument("--realtime-duration", type=float, default=60.0, help="realtime run (s)")
@@ -450,6 +498,14 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         from hil.image import cmd_build, cmd_show
 
         return cmd_build(args) if args.image_cmd == "build" else cmd_show(args)
+    if args.cmd == "flash":
+        from hil.flash import cmd_flash
+
+        return cmd_flash(args)
+    if args.cmd == "diag":
+        from hil.diag import cmd_diag
+
+        return cmd_diag(args)
     if args.cmd == "bench":
         from hil.benchmark import run_bench
         from hil.config import MAX_DURATION_S, RunError

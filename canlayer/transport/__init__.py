@@ -204,12 +204,17 @@ def _resolve_auto(channel: str | None) -> BusChoice:
 
 
 def open_bus(interface: str, channel: str, receive_own_messages: bool = False,
-             fd: bool = False) -> can.BusABC:
+             fd: bool = False, can_filters: can.typechecking.CanFilters | None = None
+             ) -> can.BusABC:
     """Open a python-can bus; any failure becomes a one-line :class:`TransportError`.
     ``fd``: the bus carries CAN FD frames (SocketCAN: the socket's ``CAN_RAW_FD_FRAMES``, the
-    interface needs the FD MTU 72; unixcan and virtual carry them always)."""
+    interface needs the FD MTU 72; unixcan and virtual carry them always). ``can_filters``:
+    python-can's acceptance filters (SocketCAN applies them in the kernel): a tester that
+    listens to one id does not wake for every frame of a 1 kHz run."""
     _refuse_network(interface)
-    extra = {"fd": True} if fd and interface == "socketcan" else {}
+    extra: dict = {"fd": True} if fd and interface == "socketcan" else {}
+    if can_filters is not None:
+        extra["can_filters"] = can_filters
     try:
         return can.Bus(
             interface=interface, channel=channel, receive_own_messages=receive_own_messages,

@@ -24,13 +24,14 @@ XTEA_ROUNDS = 32
 SEED_MIX = 0xA5A5_A5A5  # the second half of the block: the seed's complement-like twin
 
 
-def secret_words(key: bytes, target: str) -> tuple[int, int, int, int]:
-    """The 128-bit seed/key secret of ``target`` under the project key (boot code, not tick)."""
+def secret_words(key: bytes, target: str) -> tuple[U32, U32, U32, U32]:
+    """The 128-bit seed/key secret of ``target`` under the project key (boot code, not tick).
+    Four U32 words: in this tick module a plain ``int`` is an I32 to the width checker."""
     digest = hmac.new(key, b"hil-bench seedkey " + target.encode(), hashlib.sha256).digest()
     return tuple(int.from_bytes(digest[i:i + 4], "big") for i in range(0, 16, 4))  # type: ignore[return-value]
 
 
-def key_for_seed(seed: U32, secret: tuple[int, int, int, int]) -> U32:
+def key_for_seed(seed: U32, secret: tuple[U32, U32, U32, U32]) -> U32:
     """The key the ECU expects for ``seed``: the first word of XTEA(secret, seed, seed ^ mix)."""
     v0: U32 = seed & MASK32
     v1: U32 = (seed ^ SEED_MIX) & MASK32
