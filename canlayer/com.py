@@ -327,12 +327,13 @@ class AttrBinding:
 class TxMessage:
     """One transmitted message: its schedule (``period`` ticks), alive counter and binding."""
 
-    __slots__ = ("layout", "e2e", "period", "counter", "sent", "binding", "tick_end")
+    __slots__ = ("layout", "e2e", "period", "counter", "sent", "binding", "tick_end", "stopped")
 
     period: I32
     counter: I32
     sent: U32
     tick_end: bool
+    stopped: bool  # UDS CommunicationControl: not sent, its alive counter does not move
 
     def __init__(self, layout: FrameLayout, e2e: E2eLayout | None, period: int,
                  binding: Binding | None = None, tick_end: bool = False) -> None:
@@ -343,6 +344,7 @@ class TxMessage:
         self.sent = 0
         self.binding = binding
         self.tick_end = tick_end
+        self.stopped = False
 
     def __repr__(self) -> str:
         return f"TxMessage({self.layout.name}, every {self.period} ticks)"
@@ -382,7 +384,7 @@ class ComTx:
     def frames(self, tick: int, out: list[tuple[int, bytearray]]) -> None:
         """Append ``(frame_id, data)`` of every message due at ``tick`` to ``out``."""
         for m in self.messages:
-            if tick % m.period == 0 and m.binding is not None:
+            if tick % m.period == 0 and m.binding is not None and not m.stopped:
                 out.append((m.layout.frame_id, self.encode(m, m.binding())))
 
 

@@ -132,6 +132,7 @@ TAG_SIZE = 32  # HMAC-SHA256
 KEY_SIZE = 32
 MAX_IMAGE_SIZE = 64 * 1024  # an NVM bank holds one image of at most this size
 MAX_KEY_FILE = 4096
+DEV_KEY_PATH = Path(__file__).resolve().parents[1] / "keys" / "dev.key"  # the default key
 VERSION_MAX = 0xFFFF
 REAL_BITS = 62  # a real's raw value and its integer bits: |raw| < 2**62 + 1 fits an int64
 

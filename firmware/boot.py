@@ -6,6 +6,7 @@ Files in the ECU's directory::
 
     bank_a.bin, bank_b.bin   the two banks: a calibration image each (``canlayer.image``)
     boot.rec                 the boot record: per bank its state and sequence number
+    boots                    how often the ECU booted (every start and every reset)
 
 The rules, which make a half-written image impossible to boot:
 
@@ -37,6 +38,7 @@ from canlayer.params import ParamSet
 
 BANKS = ("a", "b")
 BOOT_RECORD = "boot.rec"
+BOOT_COUNT = "boots"  # the number of boots, a decimal line (UDS DID_BOOT_COUNT)
 ERASED, VALID = "erased", "valid"
 
 
@@ -154,7 +156,22 @@ class Nvm:
         blob = path.read_bytes() if path.exists() else b""
         return parse_image(blob, self.params, self.key, target=self.target, strict=True)
 
+    def bank_bytes(self, bank: str) -> bytes:
+        """What ``bank`` holds (empty if it was never written)."""
+        path = self._bank(bank)
+        return path.read_bytes() if path.exists() else b""
+
     # ------------------------------------------------------------------ boot
+    def count_boot(self) -> int:
+        """One more boot of this ECU (the count survives resets and restarts); returns it."""
+        path = self.root / BOOT_COUNT
+        try:
+            n = int(path.read_text())
+        except (OSError, ValueError):
+            n = 0
+        _write_atomic(path, f"{n + 1}\n".encode())
+        return n + 1
+
     def boot(self) -> BootResult:
         """The newest valid bank that verifies, else the other valid one, else the defaults."""
         rec = self.record()

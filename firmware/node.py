@@ -40,6 +40,7 @@ from canlayer.timebase import TICK_US
 from firmware.common.executive import Executive
 from firmware.common.signals import FwSignal
 from firmware.common.states import STATE_NAMES
+from firmware.diag import EcuDiag
 
 BENCH_NODE = "BENCH"
 
@@ -136,28 +137,89 @@ class EcuNode:
     stop_at_tick: int | None = None  # fault ecu-stop@T: the ECU goes silent from this tick
     hang_at_tick: int | None = None  # fault ecu-hang@T: the firmware task never returns
     fd: bool = False  # a CAN FD bus: the ECU sends FD frames (bit-rate switch), the same data
+    nvm_dir: str | None = None  # the ECU's NVM banks (firmware.boot); None: no NVM
+    key: bytes | None = None  # the project key (images, seed/key); None: no UDS server
+    downgrades: bool = False  # accept an image older than the active one
     app: Any = field(init=False)
     executive: Executive = field(init=False)
 
     def __post_init__(self) -> None:
         d = self.definition
-        self.rx = build_com_rx(self.spec, d.node, d.signal_map, self.cal.rx_timeout_periods)
-        self.app = d.app_class(self.cal, self.rx)
-        self.tx = build_com_tx(self.spec, d.node, d.signal_map, self.app)
-        self.executive = Executive(self.app, com_tx=self.tx.run)
-        self.app.exec_kick = self.executive.kick
+        self.start_cal = self.cal
+        self.diag: EcuDiag | None = None
+        if self.key is not None and self._has_uds_channel():
+            self.diag = EcuDiag(self, self.spec, self.nvm_dir, self.key, self.downgrades)
+        self.programming = False  # UDS programming session: control stopped, actuator safe
+        self.comm_tx = True  # UDS 0x28: the normal messages (not the tick-end I/O frame)
+        self.reset_pending = False  # UDS 0x11: reboot at the end of this tick
+        self.resets = 0
+        self.uds_frames_sent = 0
+        self._boot(tick_count=0)
         syncs = [m for m in self.spec.sent_by([BENCH_NODE]) if m.tick_end]
         self._sync = syncs[0] if syncs else None
         self._sync_tick = SyncTick(self._sync) if self._sync is not None else None
         self._sync_id = syncs[0].frame_id if syncs else -1
+        self._tick_end_ids = frozenset(m.frame_id for m in self.spec.sent_by([d.node])
+                                       if m.tick_end)
         self.sync_e2e = E2ERxState()  # the lockstep trigger is checked like any protected frame
         self.sync_rejected = 0  # syncs that did not tick the ECU (any reason below)
         self.sync_rejected_filtered = 0  # remote frame or wrong length
         self.sync_rejected_stale = 0  # names another tick than the ECU's next (a replay)
         self.sync_duplicates = 0  # stale ones naming the tick just run (see _sync_ok)
-        self.conflicts = ConflictLog(self.rx)  # for the bench, which knows what it sent
         self.stopped = False
         self.reset_requested = False  # set by the task watchdog: the MCU is being reset
+
+    def _has_uds_channel(self) -> bool:
+        """The bus's DBCs give this ECU a UDS channel (a target without one has no server)."""
+        try:
+            self.spec.diag_ids(self.definition.node)
+        except DbcError:
+            return False
+        return True
+
+    def _boot(self, tick_count: int) -> None:
+        """Build the application from the calibration the boot chose (an image from NVM, or
+        the one the ECU was started with). A reboot keeps the bench's tick count and the E2E
+        alive counters of the frames it sends: the lockstep plant accepts a tick-end frame
+        only in sequence (a real ECU restarts its counters, and its receivers resynchronise)."""
+        d = self.definition
+        counters = [m.counter for m in self.tx.messages] if hasattr(self, "tx") else None
+        if self.diag is not None:
+            values = self.diag.boot(None)
+            self.cal = d.build_calibration(values) if values is not None else self.start_cal
+        self.rx = build_com_rx(self.spec, d.node, d.signal_map, self.cal.rx_timeout_periods)
+        self.app = d.app_class(self.cal, self.rx)
+        self.tx = build_com_tx(self.spec, d.node, d.signal_map, self.app)
+        if counters is not None:
+            for m, counter in zip(self.tx.messages, counters, strict=True):
+                m.counter = counter
+        self.executive = Executive(self.app, com_tx=self.tx.run)
+        self.executive.tick_count = tick_count
+        self.app.exec_kick = self.executive.kick
+        self.conflicts = ConflictLog(self.rx)  # for the bench, which knows what it sent
+        self.programming = False
+        self.comm_tx = True
+
+    # ------------------------------------------------------------------ the UDS server's port
+    def set_programming(self, on: bool) -> None:
+        self.programming = on
+
+    def request_reset(self) -> None:
+        self.reset_pending = True
+
+    def set_comm_tx(self, on: bool) -> None:
+        """UDS 0x28: the normal messages stop (and their alive counters with them, so that a
+        receiver sees no gap when they resume); the tick-end frame, the ECU's actuator output
+        in this bench, never does."""
+        self.comm_tx = on
+        for m in self.tx.messages:
+            m.stopped = not on and not m.tick_end
+
+    def set_dtc_setting(self, on: bool) -> None:
+        self.app.dtc.frozen = not on
+
+    def clear_dtcs(self) -> None:
+        self.app.dtc.clear()
 
     @property
     def tick_count(self) -> int:
@@ -169,6 +231,9 @@ class EcuNode:
         fid = msg.arbitration_id
         if fid == self._sync_id and not msg.is_extended_id and not msg.is_error_frame:
             return self._sync_ok(msg)
+        if (self.diag is not None and not msg.is_extended_id and not msg.is_remote_frame
+                and not msg.is_error_frame and self.diag.server.on_frame(fid, bytes(msg.data))):
+            return False
         # An error frame's id is its error class (SocketCAN: CAN_ERR_RESTARTED is 0x100, the id
         # of ETB_SENSORS): the acceptance filter drops it like a remote frame.
         self.rx.push(fid, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame,
@@ -215,10 +280,28 @@ class EcuNode:
                 pass
             self.stopped = True
             return []
-        self.executive.tick()
+        if self.programming:
+            self.executive.tick_held(self.app.programming_hold)
+        else:
+            self.executive.tick()
         self.conflicts.poll(self.executive.tick_count - 1)
         make = fd_frame if self.fd else data_frame
-        return [make(fid, data) for fid, data in self.tx.out]
+        out = [make(fid, data) for fid, data in self.tx.out]
+        if self.diag is not None:
+            # the UDS channel after the tick's control work (it never delays the 1 ms task);
+            # before the tick-end frame, which ends the ECU's tick on the bus
+            diag = [data_frame(fid, data) for fid, data in self.diag.server.tick()]
+            if diag:
+                self.uds_frames_sent += len(diag)
+                n_end = sum(1 for fid, _ in self.tx.out if fid in self._tick_end_ids)
+                out[len(out) - n_end:len(out) - n_end] = diag
+        if self.reset_pending:
+            # UDS 0x11, its answer on the bus: the reset ends this tick, so that a request that
+            # arrives for the next one reaches the rebooted ECU's server
+            self.reset_pending = False
+            self.resets += 1
+            self._boot(self.executive.tick_count)
+        return out
 
     def report(self) -> dict:
         """What the run's metrics need from the ECU, as JSON-ready values."""
@@ -261,6 +344,11 @@ class EcuNode:
             "watchdog_trips": self.executive.wdg_trips,
             "last_task_error": error_text(self.executive),
             "stopped_by_fault": self.stopped,
+            "boot": self.diag.info.as_dict() if self.diag is not None else None,
+            "resets": self.resets,
+            "uds_requests": self.diag.requests if self.diag is not None else 0,
+            "uds_negative": self.diag.negative if self.diag is not None else 0,
+            "uds_frames_sent": self.uds_frames_sent,
             "width_checked": checked.is_active(),
             "width_violations": [f"{v.site}: {v.what}" for v in checked.violations()[:20]],
         }
@@ -269,6 +357,7 @@ class EcuNode:
 def make_ecu(definition: EcuDefinition, spec: BusSpec,
              overrides: Mapping[str, object] | None = None,
              stop_at_tick: int | None = None, hang_at_tick: int | None = None,
-             fd: bool = False) -> EcuNode:
+             fd: bool = False, nvm_dir: str | None = None, key: bytes | None = None,
+             downgrades: bool = False) -> EcuNode:
     return EcuNode(definition, spec, definition.build_calibration(overrides), stop_at_tick,
-                   hang_at_tick, fd)
+                   hang_at_tick, fd, nvm_dir, key, downgrades)

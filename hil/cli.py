@@ -76,6 +76,18 @@ def _add_run(sub: argparse._SubParsersAction, targets: dict) -> None:
                         help="run the bus as CAN FD, every frame with bit-rate switch, the data "
                              "phase at MBIT_S Mbit/s (arbitration 1 Mbit/s); 0: classic CAN "
                              "(default)")
+        tp.add_argument("--nvm", metavar="DIR", default=None,
+                        help="the ECU's non-volatile memory, DIR/<target>/ (default OUT/nvm): "
+                             "it boots the newest valid image there, else --cal and --set, "
+                             "and `hil flash` writes into it")
+        tp.add_argument("--key", dest="key_file", metavar="FILE", default=None,
+                        help="project key the ECU checks images and seed/key with (default "
+                             "keys/dev.key)")
+        tp.add_argument("--allow-downgrade", action="store_true",
+                        help="the ECU accepts an image older than its active one")
+        tp.add_argument("--flash", metavar="IMAGE@S", default=None,
+                        help="lockstep: the bench's flash tool downloads IMAGE into the ECU "
+                             "at S simulated seconds, the same frames on every repeat")
         tp.add_argument("--no-plot", action="store_true", help="skip plot.png and timing.png")
         tp.add_argument("--json", action="store_true", help="print all metrics as JSON")
     _add_system_runs(tsub, targets)
@@ -312,6 +324,39 @@ def _add_diag(sub: argparse._SubParsersAction, targets: dict) -> None:
                         "live signal) or a live signal (ETB_STATUS.PositionPct)")
 
 
+def _add_ecu(sub: argparse._SubParsersAction, targets: dict) -> None:
+    from canlayer.transport import TRANSPORTS
+
+    p = sub.add_parser("ecu", help="one ECU alone on a bus, in real time, for a flash or "
+                                   "diagnostic tool (no plant: INIT, actuator off)")
+    p.add_argument("--target", required=True, choices=sorted(targets))
+    p.add_argument("--transport", default="unix", help=f"{', '.join(TRANSPORTS)} (default unix)")
+    p.add_argument("--channel", required=True, help="the bus channel the tools join")
+    p.add_argument("--nvm", default="nvm", metavar="DIR",
+                   help="the ECU's non-volatile memory, DIR/<target>/, kept between starts "
+                        "(default ./nvm)")
+    p.add_argument("--key", dest="key_file", metavar="FILE", default=None,
+                   help="project key (default keys/dev.key)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="NAME=VALUE",
+                   help="calibration override used when no valid image boots")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop after this many seconds (default: run until SIGINT/SIGTERM)")
+    p.add_argument("--allow-downgrade", action="store_true",
+                   help="accept an image older than the active one")
+
+
+def _cmd_ecu(args: argparse.Namespace) -> int:
+    from hil.config import MAX_DURATION_S, RunConfig, RunError, parse_sets
+    from hil.ecu import run_ecu
+
+    if args.duration is not None and not 0 < args.duration <= MAX_DURATION_S:
+        raise RunError(f"bad --duration {args.duration!r}: seconds > 0 and at most "
+                       f"{MAX_DURATION_S} expected")
+    key = RunConfig(target=args.target, key_file=args.key_file).key()
+    return run_ecu(args.target, args.transport, args.channel, args.nvm, key,
+                   parse_sets(args.sets), args.duration, args.allow_downgrade)
+
+
 def _cmd_characterize(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
     from hil.calfile import read_calibration
     from hil.config import RunError, parse_sets
@@ -440,6 +485,7 @@ def _main(argv: list[str] | None) -> int:
     _add_image(sub)
     _add_flash(sub)
     _add_diag(sub, targets)
+    _add_ecu(sub, targets)
     b = sub.add_parser("bench", help="benchmark: lockstep speed, tick cost, realtime jitter")
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
     b.add_argument("--realtime-duration", type=float, default=60.0, help="realtime run (s)")
@@ -506,6 +552,8 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         from hil.diag import cmd_diag
 
         return cmd_diag(args)
+    if args.cmd == "ecu":
+        return _cmd_ecu(args)
     if args.cmd == "bench":
         from hil.benchmark import run_bench
         from hil.config import MAX_DURATION_S, RunError
@@ -608,7 +656,8 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
         channel=args.channel, seed=args.seed, options=options, profile_args=profile_args,
         sets=parse_sets(args.sets), cal=cal, cal_file=args.cal, plant=plant, plant_file=plant_file,
         faults=args.faults, out=args.out, plot=not args.no_plot, share_bus=args.share_bus,
-        rt=args.rt, fd_data_bitrate=fd_bitrate(args.can_fd),
+        rt=args.rt, fd_data_bitrate=fd_bitrate(args.can_fd), nvm=args.nvm,
+        key_file=args.key_file, downgrades=args.allow_downgrade, flash=args.flash,
     )
     m = run(cfg, announce=True)  # a failed or interrupted run raises after writing results
     if args.json:

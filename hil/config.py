@@ -8,6 +8,7 @@ reported as one :class:`RunError` line.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -15,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from canlayer.dbc import BusSpec, DbcError
+from canlayer.image import DEV_KEY_PATH, ImageError, load_key
 from canlayer.timebase import TICK_S
 from canlayer.transport import resolve_transport
 from hil.rt import RT_MODES
@@ -61,6 +63,13 @@ class RunConfig:
     bus_targets: list[str] = field(default_factory=list)
     # CAN FD: every frame with bit-rate switch, the data phase at this rate (None: classic CAN)
     fd_data_bitrate: int | None = None
+    # the ECUs' non-volatile memory: NVM/<target>/ (firmware.boot; None: OUT/nvm); an ECU boots
+    # the newest valid image there, else the calibration above, and UDS flashes into it
+    nvm: str | None = None
+    key_file: str | None = None  # the project key (images, seed/key); None: keys/dev.key
+    downgrades: bool = False  # the ECU accepts an image older than its active one
+    # lockstep: the bench's flash tool downloads this image at a simulated time ("FILE@S")
+    flash: str | None = None
 
     @property
     def fd(self) -> bool:
@@ -101,6 +110,32 @@ class RunConfig:
                 ov.setdefault(opt.param, opt.default)
         ov.update(self.sets)
         return ov
+
+    def nvm_dir(self, target: Target | None = None) -> str:
+        """The ECU's NVM directory (banks and boot record)."""
+        root = Path(self.nvm) if self.nvm is not None else Path(self.out) / "nvm"
+        return str(root / (target or self.get_target()).name)
+
+    def key(self) -> bytes:
+        """The project key the ECU checks images and seed/key with (RunError: unreadable)."""
+        try:
+            return load_key(self.key_file or DEV_KEY_PATH)
+        except ImageError as exc:
+            raise RunError(f"--key {exc}" if self.key_file else str(exc)) from None
+
+    def flash_at(self) -> tuple[str, float] | None:
+        """``--flash FILE@S`` as ``(FILE, S)`` (RunError: malformed)."""
+        if self.flash is None:
+            return None
+        path, sep, at = self.flash.rpartition("@")
+        try:
+            at_s = float(at)
+        except ValueError:
+            at_s = math.nan
+        if not sep or not path or not math.isfinite(at_s) or at_s < 0:
+            raise RunError(f"bad --flash {self.flash!r}: IMAGE@SECONDS expected "
+                           "(out/etb.img@5: the image, the simulated time to start)")
+        return path, at_s
 
     def plant_values(self, target: Target | None = None) -> dict[str, Any] | None:
         """The plant's resolved parameter values (the defaults under the plant file's);
@@ -180,6 +215,8 @@ def validate(cfg: RunConfig) -> tuple[Target, Sequence[float], BusSpec]:
         raise RunError(f"bad --seed {cfg.seed}: an integer >= 0 expected")
     if not cfg.out.strip():
         raise RunError("bad --out '': an output directory expected")
+    cfg.key()
+    _check_flash(cfg, target)
     if cfg.profile is None and not cfg.profile_csv:
         cfg.profile = target.default_profile
     try:
@@ -200,6 +237,21 @@ def validate(cfg: RunConfig) -> tuple[Target, Sequence[float], BusSpec]:
     cfg.channel = choice.channel or unique_channel()
     cfg.bus_note = choice.note
     return target, setpoints, spec
+
+
+def _check_flash(cfg: RunConfig, target: Target) -> None:
+    """``--flash``: lockstep only, a readable image of this target, inside the run."""
+    spec = cfg.flash_at()
+    if spec is None:
+        return
+    if not cfg.lockstep:
+        raise RunError("--flash is for lockstep runs (a realtime run: `hil flash` while it runs)")
+    from hil.flash import load_image
+
+    load_image(target.name, spec[0])
+    if spec[1] >= cfg.duration_s:
+        raise RunError(f"--flash at {spec[1]:g} s is at or after the run's end "
+                       f"({cfg.duration_s:g} s)")
 
 
 def _dry_build(cfg: RunConfig, target: Target, spec: BusSpec, setpoints: Sequence[float],

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from canlayer.image import (
+    DEV_KEY_PATH,
     HEADER_SIZE,
     IMAGE_KINDS,
     MAX_IMAGE_SIZE,
@@ -42,8 +43,6 @@ from hil.calfile import read_calibration
 from hil.config import RunError
 from hil.targets import Target, TargetError, get_target
 
-REPO = Path(__file__).resolve().parents[1]
-DEV_KEY = REPO / "keys" / "dev.key"
 _VERSION = re.compile(r"([0-9]{1,5})\.([0-9]{1,5})\.([0-9]{1,5})", re.ASCII)
 
 
@@ -85,7 +84,7 @@ def declaration(target: Target, kind: str) -> ParamSet:
 
 def key_from(path: str | None) -> bytes:
     try:
-        return load_key(DEV_KEY if path is None else Path(path))
+        return load_key(DEV_KEY_PATH if path is None else Path(path))
     except ImageError as exc:
         raise RunError(f"--key {exc}" if path is not None else str(exc)) from None
 

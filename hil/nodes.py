@@ -40,6 +40,7 @@ from hil.drivers import (
     run_ecu_realtime,
     run_plant,
 )
+from hil.lockstep_tester import LockstepTester, TesterPlant
 from hil.rt import RtMeans
 from plant_emulator.faults import ecu_stop_tick, frame_faults
 from plant_emulator.node import PlantNode
@@ -71,7 +72,8 @@ class EcuSession:
         self.cfg = cfg
         self.n = n_ticks(cfg)
         self.ecu = make_ecu(target.ecu, cfg.bus_spec(), cfg.calibration_overrides(target),
-                            ecu_stop_tick(faults), ecu_stop_tick(faults, "ecu-hang"), cfg.fd)
+                            ecu_stop_tick(faults), ecu_stop_tick(faults, "ecu-hang"), cfg.fd,
+                            cfg.nvm_dir(target), cfg.key(), cfg.downgrades)
         self.path = Path(cfg.out) / ECU_REPORT
         self.after_watchdog = after_watchdog
         self.record: dict = {}
@@ -169,6 +171,9 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
     bench = target.plant.build_bench(spec, setpoints, cfg.seed, cfg.plant)
     node = PlantNode(target.plant, spec, bench, setpoints, faults, cfg.lockstep,
                      trace_dir=rundir / TRACE_PARTS, fd=cfg.fd)
+    tester = _flash_tester(cfg, target)
+    if tester is not None:
+        node = TesterPlant(node, tester)  # type: ignore[assignment]
     log = FrameLog(rundir / "frames.log", cfg.channel or "hil0", cfg.lockstep,
                    frozenset(spec.by_id), cfg.fd_data_bitrate)
     shadow = ShadowReceiver(cfg) if cfg.lockstep else None
@@ -187,9 +192,21 @@ def run_plant_node(cfg: RunConfig, bus: can.BusABC, stop: threading.Event, start
               "foreign_frames": log.foreign, "bus_load_measured": busload, "error": st.error,
               "shadow": shadow.report() if shadow is not None else None,
               "peak_rss_mb": peak_rss_mb(), "rt_means": record, "histograms": st.histograms(),
-              "interrupted": stop.is_set() and st.ticks < node.n_ticks}
+              "interrupted": stop.is_set() and st.ticks < node.n_ticks,
+              "flash": tester.report() if tester is not None else None}
     write_json(rundir / PLANT_REPORT, report)
     return report
+
+
+def _flash_tester(cfg: RunConfig, target) -> LockstepTester | None:  # type: ignore[no-untyped-def]
+    """``--flash IMAGE@S``: the bench's flash tool, starting at that tick."""
+    spec = cfg.flash_at()
+    if spec is None:
+        return None
+    from hil.flash import load_image
+
+    blob, _header = load_image(target.name, spec[0])
+    return LockstepTester(target, blob, cfg.key(), round(spec[1] / TICK_S))
 
 
 def progress_printer(prefix: str = "  ") -> Callable[[int, int], None]:

@@ -163,6 +163,11 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "rx_conflict_log": {"ecu": e.get("rx_conflict_log", []),
                             "plant": pp.get("rx_conflict_log", [])},
         "tx_saturations": e["tx_saturations"],
+        # the ECU's UDS channel: requests answered (negatively), its frames, resets by 0x11
+        "uds": {"requests": e.get("uds_requests", 0), "negative": e.get("uds_negative", 0),
+                "frames_sent": e.get("uds_frames_sent", 0), "resets": e.get("resets", 0)},
+        "boot": e.get("boot"),
+        "flash": plant.get("flash"),  # --flash: the bench's flash tool, its result or error
         "width_checked": e["width_checked"],
         "width_violations": e["width_violations"],
         "final_state": e["final_state"],

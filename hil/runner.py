@@ -241,6 +241,9 @@ def _failure(cfg: RunConfig, rundir: Path, stopped: bool, reason: str | None,
         return plant["error"]
     if ecu is not None and ecu.get("error"):
         return ecu["error"]
+    flash = plant.get("flash")
+    if flash is not None and flash.get("error"):
+        return f"--flash: {flash['error']}"
     ticks = plant["plant"]["ticks"]
     if not stopped and ticks < n:
         return (f"the plant process was stopped at tick {ticks} of {n} (a signal to the child "

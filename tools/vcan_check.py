@@ -43,7 +43,9 @@ A random payload passes the 16-bit CRC once in 65536; a run with such a frame ca
 predicted and is reported as inconclusive (not failed). The other checks: candump saw exactly
 the frames of the clean run's ``frames.log``; they equal the unix transport's; the traces of
 both are equal; ``candump -L vcan0 | cantools decode dbc/etb.dbc`` decoded every frame; and
-``canplayer -I frames.log vcan0=CHANNEL`` put the unix run's log on vcan0 frame for frame.
+``canplayer -I frames.log vcan0=CHANNEL`` put the unix run's log on vcan0 frame for frame; a
+lockstep run with ``--flash`` (the UDS download, the reset, the new image) logs on vcan0 the
+same frames as on the unix transport.
 """
 
 from __future__ import annotations
@@ -150,6 +152,7 @@ class Bus(NamedTuple):
     plant_rx: dict[int, MessageSpec]  # what the plant's COM receives
     plant_tx: frozenset[int]  # what the plant sends (the lockstep sync included)
     e2e_dtc: dict[str, tuple[str, bool]]  # message -> (its E2E DTC, whether it forces LIMP)
+    diag_rx: frozenset[int]  # the ECU's UDS request ids (physical, functional): its tester's
 
 
 def bus_of(target: Target) -> Bus:
@@ -166,7 +169,9 @@ def bus_of(target: Target) -> Bus:
         for m in ecu_rx.values():
             if name.endswith("_E2E") and reason.startswith(f"{m.name} "):
                 e2e_dtc[m.name] = (name, bool(limp_mask >> bit & 1))
-    return Bus(spec, syncs[0], ecu_rx, plant_rx, plant_tx, e2e_dtc)
+    phys, _resp, func = spec.diag_ids(target.ecu.node)
+    diag_rx = frozenset(i for i in (phys, func) if i is not None)
+    return Bus(spec, syncs[0], ecu_rx, plant_rx, plant_tx, e2e_dtc, diag_rx)
 
 
 # ----------------------------------------------------------------------------- plan
@@ -223,6 +228,8 @@ def expected(frames: Iterable[Frame], bus: Bus) -> Expected:
                 lucky.append(f)
         elif not plain:
             c["rx_filtered_ecu_by_kind.format"] += 1
+        elif f.can_id in bus.diag_rx:
+            pass  # the UDS server's: it may answer (counted in uds.frames_sent), never filtered
         elif f.can_id not in bus.ecu_rx:
             c["rx_filtered_ecu_by_kind.id"] += 1
         elif len(f.data) != bus.ecu_rx[f.can_id].length:
@@ -284,6 +291,9 @@ def check_injected_run(run: Path, clean: Path, frames: list[Frame], bus: Bus,
     exp = expected(frames, bus)
     for key in COUNTED:
         want = metric(m0, key) + exp.counts.get(key, 0)
+        if key in ("frames_logged", "rx_filtered_plant"):
+            # the ECU's answers to what hit its UDS request ids: logged, and not the plant's
+            want += m["uds"]["frames_sent"] - m0["uds"]["frames_sent"]
         if metric(m, key) != want:
             problems.append(f"{key} = {metric(m, key)}, expected {want} "
                             f"({metric(m0, key)} in the clean run + {exp.counts.get(key, 0)})")
@@ -469,6 +479,28 @@ def check_system(work: Path) -> list[str]:
     return problems
 
 
+def check_flash(work: Path) -> list[str]:
+    """``hil run etb --flash IMAGE@S`` on vcan0 against the same run on the unix transport:
+    the flash went through on both (the image's version booted after the reset), and the
+    frame logs, UDS frames included, are equal line for line but the channel."""
+    vcan, unix = work / "flash_vcan", work / "flash_unix"
+    problems = []
+    for d in (vcan, unix):
+        m = json.loads((d / "metrics.json").read_text())
+        flash, boot = m.get("flash") or {}, m.get("boot") or {}
+        if flash.get("error") or boot.get("version") != flash.get("image_version"):
+            problems.append(f"--flash in {d.name}: {flash.get('error')} (booted "
+                            f"{boot.get('version')}, image {flash.get('image_version')})")
+    a, b = ([" ".join(line.split()[i] for i in (0, 2))
+             for line in (d / "frames.log").read_text().splitlines()] for d in (vcan, unix))
+    if a != b:
+        problems.append(f"--flash: vcan0's frames.log ({len(a)} frames) differs from unix's "
+                        f"({len(b)})")
+    if not any("7E0#" in w for w in a):
+        problems.append("--flash on vcan0: no UDS request in frames.log")
+    return problems
+
+
 def check_all(work: Path, target: str = "etb") -> int:
     bus = bus_of(get_target(target))
     problems: list[str] = []
@@ -476,7 +508,8 @@ def check_all(work: Path, target: str = "etb") -> int:
     checks = (("clean run", lambda: check_clean(work)),
               ("decode", lambda: check_decode(work, bus, REPO / "dbc" / "etb.dbc")),
               ("canplayer", lambda: check_canplayer(work)),
-              ("etb+winch on CAN FD", lambda: check_system(work)))
+              ("etb+winch on CAN FD", lambda: check_system(work)),
+              ("flash in a lockstep run", lambda: check_flash(work)))
     for name, check in checks:
         try:
             problems += check()

@@ -9,6 +9,7 @@
 #      the README's `candump -L vcan0 | cantools decode dbc/etb.dbc` decoding it
 #   4. canplayer -I run_unix/frames.log vcan0=CHANNEL (the unix run's log; CHANNEL its name there)
 #   5. hil run etb+winch --transport socketcan: both targets on vcan0 as one CAN FD bus (MTU 72)
+#   5b. hil run etb --flash IMAGE@0.1 --transport socketcan: a UDS download inside the run
 #   6. the same lockstep run once per injection run of `tools/vcan_check.py plan` (from the
 #      DBC files, four runs): cangen/cansend put random, 29-bit, remote, wrong-length, error and
 #      bad-E2E frames on vcan0 while it goes
@@ -63,8 +64,17 @@ HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb+winch $sys_scenario --tran
   --channel vcansys --no-plot --out "$work/sys_unix" >"$work/sys_unix.out" 2>&1 \
   || { echo "vcan-vm: the unix etb+winch run failed"; tail -5 "$work/sys_unix.out"; exit 1; }
 
-{ printf 'repo=%q work=%q py=%q scenario=%q inj_scenario=%q inj_end=%q sys_scenario=%q\n' \
-    "$repo" "$work" "$py" "$scenario" "$inj_scenario" "$inj_end" "$sys_scenario"
+# a flash inside a lockstep run (the bench's flash tool, UDS on ISO-TP): the unix reference
+flash_scenario="--profile step --duration 0.8 --seed 4 --flash $work/flash.img@0.1"
+"$py" -m hil.cli image build --target etb --cal firmware/etb/default_calibration.toml \
+  --version 1.3.0 --out "$work/flash.img" >"$work/flash_img.out" 2>&1 \
+  || { echo "vcan-vm: hil image build failed"; tail -5 "$work/flash_img.out"; exit 1; }
+HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb $flash_scenario --transport unix \
+  --channel vcanflash --no-plot --out "$work/flash_unix" >"$work/flash_unix.out" 2>&1 \
+  || { echo "vcan-vm: the unix --flash run failed"; tail -5 "$work/flash_unix.out"; exit 1; }
+
+{ printf 'repo=%q work=%q py=%q scenario=%q inj_scenario=%q inj_end=%q sys_scenario=%q flash_scenario=%q\n' \
+    "$repo" "$work" "$py" "$scenario" "$inj_scenario" "$inj_end" "$sys_scenario" "$flash_scenario"
   cat <<'INSIDE'
 set -u
 cd "$repo"
@@ -139,6 +149,12 @@ stamp canplayer
 echo $? >"$work/sys.rc"
 stamp etb+winch-fd
 
+# a flash inside a lockstep run on vcan0 (UDS requests and answers on the bus with the loop)
+"$py" -m hil.cli run etb $flash_scenario --transport socketcan --channel vcan0 --no-plot \
+  --out "$work/flash_vcan" >"$work/flash.out" 2>&1
+echo $? >"$work/flash.rc"
+stamp flash
+
 # foreign frames: the injection scenario once clean, then once per injection run of the plan,
 # the injection started once the run is ticking (its quiet-bus check is behind it: the plant
 # prints its progress)
@@ -196,7 +212,10 @@ cat "$work/run.out" | grep -vE "simulated," | head -n 20
 echo "--- hil run etb+winch --transport socketcan --channel vcan0 (CAN FD, lockstep, in the VM)"
 grep -vE "simulated," "$work/sys.out" | tail -n 4
 [ "$(cat "$work/sys.rc" 2>/dev/null)" = 0 ] || fail=1
-echo "--- host: candump vs frames.log, the unix transport, decode, canplayer, foreign frames"
+echo "--- hil run etb --flash IMAGE@0.1 --transport socketcan --channel vcan0 (in the VM)"
+grep -vE "simulated," "$work/flash.out" | tail -n 3
+[ "$(cat "$work/flash.rc" 2>/dev/null)" = 0 ] || fail=1
+echo "--- host: candump vs frames.log, the unix transport, decode, canplayer, flash, foreign frames"
 "$py" tools/vcan_check.py check "$work" || fail=1
 echo "--- cantools decode of the first candump frames"
 head -n 12 "$work/decoded.txt"

@@ -1,9 +1,9 @@
 """Latched diagnostic trouble codes (DTCs) with their reasons.
 
 A DTC is one bit of a 16-bit mask (the ``DtcMask`` signal of the status frame). Setting it
-latches it until the ECU is reset, and the first occurrence is recorded with the tick it happened
-on, a reason code and one freeze value (the measurement that tripped it, in its own format), so
-the report can say *why* without a float in the tick.
+latches it until the ECU is reset (or a tester clears it: UDS 0x14), and the first occurrence
+is recorded with the tick it happened on, a reason code and one freeze value (the measurement
+that tripped it, in its own format), so the report can say *why* without a float in the tick.
 """
 # fxp: tick
 
@@ -25,11 +25,12 @@ class DtcRecord:
 class DtcMemory:
     mask: U16 = 0
     records: dict[int, DtcRecord] = field(default_factory=dict)
+    frozen: bool = False  # UDS 0x85 02 (DTC setting off): nothing new is latched
 
     def set(self, bit: int, tick: int, freeze_value: int = 0) -> bool:
         """Latch ``bit``; returns True when it was newly set."""
         m = 1 << bit
-        if self.mask & m:
+        if self.mask & m or self.frozen:
             return False
         self.mask |= m
         self.records[bit] = DtcRecord(bit, tick, freeze_value)
@@ -37,3 +38,8 @@ class DtcMemory:
 
     def is_set(self, bit: int) -> bool:
         return bool(self.mask & (1 << bit))
+
+    def clear(self) -> None:
+        """UDS 0x14: forget every DTC (a fault still present sets its DTC again)."""
+        self.mask = 0
+        self.records.clear()

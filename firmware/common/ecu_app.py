@@ -110,6 +110,13 @@ class EcuApp:
         self._enter_limp(tick)
         self._outputs_off()
 
+    def programming_hold(self, tick: int) -> None:
+        """A tick of the UDS programming session: no control, the actuator in its safe state,
+        the state LIMP (what the vehicle sees until the reset boots the new image)."""
+        self._enter_limp(tick)
+        self._outputs_off()
+        self.exec_kick()
+
     # ------------------------------------------------------------------ the target's part
     def _engage(self) -> None:
         """Bumpless start of the control (the target's)."""

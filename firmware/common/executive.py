@@ -95,6 +95,17 @@ class Executive:
             self._run(self.com_tx, t)
         self.tick_count = t + 1
 
+    def tick_held(self, hold: Callable[[int], None]) -> None:
+        """A tick with the control tasks stopped (the UDS programming session): ``hold`` keeps
+        the actuator safe and kicks the watchdog; COM transmit runs as in every tick."""
+        t = self.tick_count
+        self._run(hold, t)
+        self._kicked = False
+        self.wdg_counter = self.wdg_timeout_ticks
+        if self.com_tx is not None:
+            self._run(self.com_tx, t)
+        self.tick_count = t + 1
+
     def _run(self, task, t: int) -> None:  # type: ignore[no-untyped-def]
         try:
             task(t)

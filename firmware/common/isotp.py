@@ -218,6 +218,8 @@ class IsoTpServer:
         """One 1 ms tick: the timers count down, the queued frames are handled in arrival
         order, a timer that ran out (and was not restarted by those frames) aborts, then the
         transmission goes on. Returns the frames to send, ``(tx_id, 8 bytes)``, in order."""
+        if self.idle:
+            return []  # the usual tick: nothing queued, nothing running, no timer
         out: list[bytes] = []
         self._count_down()
         frames, self._rx_fifo = self._rx_fifo, []
@@ -246,6 +248,13 @@ class IsoTpServer:
         self._tx_len_bytes = n
         self._tx_state = TX_START
         return True
+
+    @property
+    def idle(self) -> bool:
+        """No frame queued, no reception or transmission running, no timer, no request
+        waiting: a tick would do nothing."""
+        return (not self._rx_fifo and not self._rx_active and self._tx_state == TX_IDLE
+                and self._tx_gap_ticks == 0 and self._request is None)
 
     @property
     def tx_busy(self) -> bool:

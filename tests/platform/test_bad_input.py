@@ -264,7 +264,37 @@ CASES = [
     Case("bound-duty-zero", ("bound", "--duty-max", "0"), "--duty-max"),
     Case("bound-duty-nan", ("bound", "--duty-max", "nan"), "--duty-max"),
     Case("bench-zero-duration", ("bench", "--duration", "0"), "--duration"),
+    # --- flashing: the run's --flash, --key, --nvm; hil ecu, hil flash, hil diag
+    Case("flash-no-at", _run("--flash", "img.bin"), "IMAGE@SECONDS"),
+    Case("flash-bad-time", _run("--flash", "img.bin@soon"), "IMAGE@SECONDS"),
+    Case("flash-missing-image", _run("--flash", "{d}/nope.bin@0.1"), "no such image"),
+    Case("flash-not-an-image", _run("--flash", "{d}/x.bin@0.1"), "x.bin",
+         files={"x.bin": "not an image\n"}),
+    Case("flash-winch-image-into-etb", _run("--flash", "{d}/w.bin@0.1"), "for winch",
+         setup=lambda d: _winch_image(d / "w.bin")),
+    Case("flash-after-the-end", _run("--flash", "{d}/e.bin@5"), "after the run's end",
+         setup=lambda d: _etb_image(d / "e.bin")),
+    Case("flash-realtime", _run("--mode", "realtime", "--flash", "{d}/e.bin@0.1"), "lockstep",
+         setup=lambda d: _etb_image(d / "e.bin")),
+    Case("run-key-missing", _run("--key", "{d}/nokey"), "nokey"),
+    Case("ecu-unknown-target", ("ecu", "--target", "boat", "--channel", "c"), "boat"),
+    Case("ecu-bad-duration", ("ecu", "--target", "etb", "--channel", "c", "--duration", "-1"),
+         "--duration"),
+    Case("ecu-bad-channel", ("ecu", "--target", "etb", "--channel", "../x", "--duration", "1"),
+         "'../x'"),
 ]
+
+
+def _etb_image(path: Path) -> None:
+    from udsbench import image_for
+
+    path.write_bytes(image_for("etb"))
+
+
+def _winch_image(path: Path) -> None:
+    from udsbench import image_for
+
+    path.write_bytes(image_for("winch"))
 
 
 def _prepare(case: Case, d: Path) -> tuple[list[str], dict[str, str]]:

@@ -19,6 +19,7 @@ import collections
 import contextlib
 import fcntl
 import importlib.util
+import json
 import os
 import pty
 import random
@@ -333,9 +334,23 @@ def test_logger_joins_a_live_run(watched_run: dict) -> None:
     logged = _by_id(_frames(watched_run["watch"]))
     run = _by_id(_frames(watched_run["out"] / "frames.log"))
     etb = cantools.database.load_file(str(REPO / "dbc" / "etb.dbc"))
-    assert set(logged) == set(run) == {m.frame_id for m in etb.messages if m.cycle_time}  # no sync, no UDS
+    # realtime: no sync; and no UDS frames without a tester
+    assert set(logged) == set(run) == {m.frame_id for m in etb.messages if m.cycle_time}
+    m = json.loads((watched_run["out"] / "metrics.json").read_text())
+    dropped = m["tx_dropped_ecu"] + m["tx_dropped_plant"]
+    missing = 0
     for fid, seq in logged.items():
-        assert seq == run[fid][len(run[fid]) - len(seq):], f"0x{fid:X}: not a suffix of the log"
+        if not dropped:
+            assert seq == run[fid][len(run[fid]) - len(seq):], f"0x{fid:X}: not a suffix"
+            continue
+        # A loaded host: a member that fell MEMBER_QUEUE_FRAMES behind lost its oldest frames
+        # (a realtime sender never waits), each counted in tx_dropped. What it has is then the
+        # run's frames in order, with at most that many gaps.
+        it = iter(run[fid])
+        assert all(any(x == y for y in it) for x in seq), f"0x{fid:X}: frames out of order"
+        first = run[fid].index(seq[0])
+        missing += len(run[fid]) - first - len(seq)
+    assert missing <= dropped, (missing, dropped)
     assert_clean_exit(watched_run["logger_err"], [], watched_run["dir"] / "can")
 
 

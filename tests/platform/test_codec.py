@@ -19,7 +19,7 @@ from canlayer.e2e import COUNTER_MASK, E2E_OK, E2ERxState, e2e_check
 
 REPO = Path(__file__).resolve().parents[2]
 SPEC = etb_spec()
-NAMES = sorted(SPEC.by_name)
+NAMES = sorted(m.name for m in SPEC if m.diag_role is None)  # COM; the UDS channel is ISO-TP
 
 
 class Codec:
@@ -126,6 +126,9 @@ def test_protected_frames_pass_cantools_e2e_check(name: str, data: st.DataObject
 
 def test_every_protected_message_has_the_profile5_header() -> None:
     for m in SPEC:
+        if m.diag_role is not None:
+            assert m.e2e is None and not m.layout.fields, m.name  # ISO-TP bytes, no COM
+            continue
         assert m.e2e is not None, m.name
         crc, ctr = m.layout.fields[m.crc_index], m.layout.fields[m.counter_index]
         assert (crc.shift, crc.bits, ctr.shift, ctr.bits) == (0, 16, 16, 8), m.name

@@ -159,7 +159,7 @@ def test_env_overrides_dbc_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     shutil.copy(REPO / "dbc" / "etb.dbc", tmp_path / "etb.dbc")
     monkeypatch.setenv(DBC_DIR_ENV, str(tmp_path))
     assert dbc_path("etb.dbc") == tmp_path / "etb.dbc"
-    assert len(BusSpec([dbc_path("etb.dbc")])) == 10  # 8 COM messages and the UDS request and response
+    assert len(BusSpec([dbc_path("etb.dbc")])) == 10  # 8 COM messages, UDS request, response
     monkeypatch.setenv(DBC_DIR_ENV, str(tmp_path / "empty"))
     with pytest.raises(DbcError, match=DBC_DIR_ENV):
         BusSpec([dbc_path("etb.dbc")])

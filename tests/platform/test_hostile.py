@@ -57,7 +57,17 @@ SYNC = SPEC["BENCH_SYNC"]
 SYNC_TICK = SyncTick(SYNC)
 SENSORS, DEMAND, AUX = SPEC["ETB_SENSORS"], SPEC["THROTTLE_DEMAND"], SPEC["PLANT_AUX"]
 ACT, STATUS = SPEC["ETB_ACTUATION"], SPEC["ETB_STATUS"]
-ALL = list(SPEC)  # every message of the run's bus: ECU, plant and bench frames
+# every COM message of the run's bus: ECU, plant and bench frames (not the UDS channel: its
+# request ids are the tester's, and test_uds_fuzz.py fuzzes them)
+ALL = [m for m in SPEC if m.diag_role is None]
+UDS_IDS = {i for i in SPEC.diag_ids("ETB_ECU") if i is not None}
+
+
+def foreign_id(rng: random.Random, lo: int = 0, hi: int = 1 << 11) -> int:
+    """A random 11-bit id in ``[lo, hi)`` that is not one of the UDS channel's."""
+    while (i := rng.randrange(lo, hi)) in UDS_IDS:
+        pass
+    return i
 ECU_INPUTS = {m.frame_id for m in SPEC.received_by(["ETB_ECU"])}  # demand, sensors, aux
 
 DURATION_S = 2.0
@@ -271,9 +281,9 @@ def test_random_ids_lengths_and_kinds_are_filtered_and_change_nothing(tmp_path: 
                 if kind < 0.15:
                     intr.send(rng.randrange(1 << 29), rng.randbytes(n), extended=True)
                 elif kind < 0.25:
-                    intr.send(rng.randrange(1 << 11), remote=True, dlc=n)
+                    intr.send(foreign_id(rng), remote=True, dlc=n)
                 else:
-                    intr.send(rng.randrange(1 << 11), rng.randbytes(n))
+                    intr.send(foreign_id(rng), rng.randbytes(n))
 
     r, intr = run_attacked(tmp_path, "a", attack)
     assert len(intr.sent) > 1000
@@ -384,7 +394,7 @@ def test_a_one_second_flood_gives_limp_with_an_input_dtc_and_is_counted(
     def frame() -> tuple[int, bytes]:
         m = rng.choice(ids)
         if m is None:
-            return rng.randrange(0x300, 0x800), rng.randbytes(rng.randrange(9))
+            return foreign_id(rng, 0x300, 0x800), rng.randbytes(rng.randrange(9))
         return m.frame_id, random_frame(rng, m)
 
     def attack(intr: Intruder) -> None:

@@ -45,6 +45,8 @@ STATIC_MODULES = (
     FW_DIR / "common/states.py",
     FW_DIR / "common/ecu_app.py",  # the state machine and supervision every target shares
     FW_DIR / "common/isotp.py",  # the UDS channel's ISO-TP transport (receive interrupt, tick)
+    FW_DIR / "common/uds.py",  # the UDS server, run in every tick after the tasks
+    FW_DIR / "common/seedkey.py",  # the security access's XTEA key check
     FW_DIR / "etb/app.py",
     FW_DIR / "etb/blocks.py",
     FW_DIR / "etb/adapt.py",  # the online friction estimation (issue 8) and its blocks
