@@ -481,8 +481,9 @@ def check_system(work: Path) -> list[str]:
 
 def check_flash(work: Path) -> list[str]:
     """``hil run etb --flash IMAGE@S`` on vcan0 against the same run on the unix transport:
-    the flash went through on both (the image's version booted after the reset), and the
-    frame logs, UDS frames included, are equal line for line but the channel."""
+    the flash went through on both (the image's version booted after the reset), the traces
+    are equal (the new gains act the same after the reset), and the frame logs, UDS frames
+    included, are equal line for line but the channel."""
     vcan, unix = work / "flash_vcan", work / "flash_unix"
     problems = []
     for d in (vcan, unix):
@@ -491,6 +492,9 @@ def check_flash(work: Path) -> list[str]:
         if flash.get("error") or boot.get("version") != flash.get("image_version"):
             problems.append(f"--flash in {d.name}: {flash.get('error')} (booted "
                             f"{boot.get('version')}, image {flash.get('image_version')})")
+    diff = trace_diff(vcan / "trace.npz", unix / "trace.npz")
+    if diff:
+        problems.append(f"--flash on vcan0: the trace differs from unix's: {diff}")
     a, b = ([" ".join(line.split()[i] for i in (0, 2))
              for line in (d / "frames.log").read_text().splitlines()] for d in (vcan, unix))
     if a != b:

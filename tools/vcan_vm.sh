@@ -66,7 +66,10 @@ HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb+winch $sys_scenario --tran
 
 # a flash inside a lockstep run (the bench's flash tool, UDS on ISO-TP): the unix reference
 flash_scenario="--profile step --duration 0.8 --seed 4 --flash $work/flash.img@0.1"
-"$py" -m hil.cli image build --target etb --cal firmware/etb/default_calibration.toml \
+# an image with a slower position loop (pos_bandwidth_hz 4, not 10): new PID gains
+sed 's/^pos_bandwidth_hz = .*/pos_bandwidth_hz = 4.0/' firmware/etb/default_calibration.toml \
+  >"$work/flash_cal.toml"
+"$py" -m hil.cli image build --target etb --cal "$work/flash_cal.toml" \
   --version 1.3.0 --out "$work/flash.img" >"$work/flash_img.out" 2>&1 \
   || { echo "vcan-vm: hil image build failed"; tail -5 "$work/flash_img.out"; exit 1; }
 HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb $flash_scenario --transport unix \

@@ -160,6 +160,7 @@ class UdsServer:
         self.programming_error = b"\x00"  # NRC + reason of the last refused download
         self.requests = 0
         self.negative = 0
+        self.port_errors = 0  # requests the ECU's side failed on (answered 0x10)
         self.handlers: dict[int, Callable[[bytes], bytes | None]] = {
             0x10: self._session_control, 0x3E: self._tester_present,
             0x27: self._security_access, 0x28: self._communication_control,
@@ -226,6 +227,10 @@ class UdsServer:
             answer = handler(req)
         except Refused as r:
             self._negative(sid, r.nrc, functional)
+            return
+        except Exception:  # noqa: BLE001 - the port failed (a disk error): never the tick
+            self.port_errors += 1
+            self._negative(sid, NRC_GENERAL_REJECT, functional)
             return
         if answer is not None:
             self._answer(answer)

@@ -298,3 +298,13 @@ def test_the_boot_dtc_is_no_application_dtc() -> None:
 
     for target in registry().values():
         assert max(target.ecu.dtc_info) < BOOT_DTC_BIT, target.name
+
+
+def test_a_failing_port_is_a_general_reject_not_a_crash(tester: UdsTester) -> None:
+    def broken(did: int) -> bytes:
+        raise OSError("the NVM's disk is gone")
+
+    tester.node.diag.server.port.read_did = broken
+    assert nrc(tester.ask(b"\x22\xf1\x89")) == 0x10
+    assert tester.node.diag.server.port_errors == 1
+    assert tester.ask(b"\x3e\x00") == b"\x7e\x00"  # and the server goes on
