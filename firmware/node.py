@@ -8,7 +8,12 @@ the bus's DBC, :class:`EcuNode` builds the ECU:
   ``cal.rx_timeout_periods`` cycle times), except the bench's own frames;
 * COM transmit for every message it sends, in tick order (``canlayer.com.ComTx``), each value
   bound to the application variable the signal map names and saturated to the DBC range;
-* the executive running the application's tasks and then COM transmit.
+* the executive running the application's tasks and then COM transmit;
+* with a project key and a UDS channel in the DBCs (``DiagRole``), the diagnostic side
+  (``firmware.diag.EcuDiag``): the boot from NVM, and the UDS server, whose frames the receive
+  interrupt routes to it and whose tick runs after the executive's (before the tick-end frame).
+  In its programming session the executive runs ``tick_held`` (no control, actuator safe); a
+  reset it asks for rebuilds the application at the end of the tick from what the boot chose.
 
 ``on_frame`` is the CAN receive interrupt (acceptance filter, RX FIFO); it returns True for the
 bench's lockstep trigger (``BENCH_SYNC``), and only for one that names the ECU's next tick
