@@ -170,6 +170,11 @@ def header_fields() -> list[tuple[str, int, int]]:
     return out
 
 
+def version_text(version: tuple[int, int, int]) -> str:
+    """``(1, 2, 3)`` -> ``"1.2.3"``."""
+    return ".".join(map(str, version))
+
+
 def crc32(data: bytes) -> int:
     return zlib.crc32(data) & 0xFFFFFFFF
 
@@ -367,7 +372,7 @@ class Header:
 
     @property
     def version_text(self) -> str:
-        return ".".join(map(str, self.version))
+        return version_text(self.version)
 
 
 @dataclass(frozen=True)

@@ -18,14 +18,13 @@ that it never keeps the control from running) is in every 0x19 answer.
 
 from __future__ import annotations
 
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from canlayer.dbc import BusSpec
-from canlayer.image import MAX_IMAGE_SIZE, ImageError, read_header
+from canlayer.image import MAX_IMAGE_SIZE, ImageError, crc32, read_header, version_text
 from canlayer.timebase import TICK_US
 from firmware.boot import BootResult, Nvm, NvmError
 from firmware.common import uds_defs as d
@@ -58,7 +57,7 @@ class BootInfo:
 
     def as_dict(self) -> dict:
         return {"source": self.source, "bank": self.bank,
-                "version": ".".join(map(str, self.version)) if self.version else None,
+                "version": version_text(self.version) if self.version else None,
                 "image_crc": f"0x{self.image_crc:08X}", "reason": self.reason,
                 "boots": self.boots}
 
@@ -72,7 +71,6 @@ class EcuDiag:
         self.node = node
         d_ = node.definition
         self.target = d_.target
-        self.key = key
         self.downgrades = downgrades
         self.nvm = Nvm(Path(nvm_dir), d_.params, d_.target, key) if nvm_dir else None
         self.ids = spec.diag_ids(d_.node)
@@ -83,9 +81,10 @@ class EcuDiag:
         self._earlier = (0, 0)  # requests and negative answers of the servers before a reset
 
     # ------------------------------------------------------------------ boot
-    def boot(self, start_values: dict | None) -> dict | None:
-        """Boot: the calibration values to build the application with (None: the ones the ECU
-        was started with), and a fresh UDS server (a reset forgets every session)."""
+    def boot(self) -> dict | None:
+        """Boot: the calibration values of the image it chose (None: none, the ECU runs the
+        calibration it was started with), and a fresh UDS server (a reset forgets every
+        session)."""
         values = None
         self._earlier = (self.requests, self.negative)
         if self.nvm is not None:
@@ -97,7 +96,7 @@ class EcuDiag:
         isotp = IsoTpServer(phys, resp, func, RX_BUFFER_BYTES)
         seed_state = self.secret[0] ^ self.info.boots ^ 0x2545_F491  # any non-zero start
         self.server = UdsServer(isotp, self._port(), self.secret, seed_state)
-        return values if values is not None else start_values
+        return values
 
     def _info(self, result: BootResult, boots: int) -> BootInfo:
         crc = 0
@@ -139,14 +138,10 @@ class EcuDiag:
             out.append((BOOT_DTC_BIT, 0, 0))
         return out
 
-    def dtc_name(self, bit: int) -> tuple[str, str, str]:
-        return BOOT_DTC if bit == BOOT_DTC_BIT else self.node.definition.dtc_info[bit]
-
     def read_did(self, did: int) -> bytes | None:
         info = self.info
         fixed: dict[int, Callable[[], bytes]] = {
-            d.DID_SOFTWARE_VERSION: lambda: ".".join(map(str, info.version or (0, 0, 0))
-                                                    ).encode(),
+            d.DID_SOFTWARE_VERSION: lambda: version_text(info.version or (0, 0, 0)).encode(),
             d.DID_IMAGE_CRC: lambda: info.image_crc.to_bytes(4, "big"),
             d.DID_ACTIVE_BANK: lambda: bytes((d.BANK_CODES[info.bank],)),
             d.DID_BOOT_COUNT: lambda: info.boots.to_bytes(4, "big"),
@@ -185,7 +180,7 @@ class EcuDiag:
 
     def _download_crc(self) -> int:
         nvm = self._nvm()
-        return zlib.crc32(nvm.bank_bytes(nvm.inactive()))
+        return crc32(nvm.bank_bytes(nvm.inactive()))
 
     def _commit(self) -> tuple[int, str] | None:
         """Verify the downloaded image and make its bank the newest valid one; or why not."""
@@ -204,7 +199,7 @@ class EcuDiag:
         if not self.downgrades and active is not None and header.version < active:
             return (NRC_CONDITIONS_NOT_CORRECT,
                     f"version {header.version_text} is older than the active "
-                    f"{'.'.join(map(str, active))} and downgrades are off")
+                    f"{version_text(active)} and downgrades are off")
         try:
             nvm.commit(bank)
         except (ImageError, NvmError) as exc:

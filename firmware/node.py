@@ -155,7 +155,6 @@ class EcuNode:
         if self.key is not None and self._has_uds_channel():
             self.diag = EcuDiag(self, self.spec, self.nvm_dir, self.key, self.downgrades)
         self.programming = False  # UDS programming session: control stopped, actuator safe
-        self.comm_tx = True  # UDS 0x28: the normal messages (not the tick-end I/O frame)
         self.reset_pending = False  # UDS 0x11: reboot at the end of this tick
         self.resets = 0
         self.uds_frames_sent = 0
@@ -166,6 +165,11 @@ class EcuNode:
         self._sync_id = syncs[0].frame_id if syncs else -1
         self._tick_end_ids = frozenset(m.frame_id for m in self.spec.sent_by([d.node])
                                        if m.tick_end)
+        # the UDS channel's request ids: only these frames go to the server (the rest to COM)
+        self._uds_ids: frozenset[int] = frozenset()
+        if self.diag is not None:
+            phys, _resp, func = self.diag.ids
+            self._uds_ids = frozenset(i for i in (phys, func) if i is not None)
         self.sync_e2e = E2ERxState()  # the lockstep trigger is checked like any protected frame
         self.sync_rejected = 0  # syncs that did not tick the ECU (any reason below)
         self.sync_rejected_filtered = 0  # remote frame or wrong length
@@ -190,7 +194,7 @@ class EcuNode:
         d = self.definition
         counters = [m.counter for m in self.tx.messages] if hasattr(self, "tx") else None
         if self.diag is not None:
-            values = self.diag.boot(None)
+            values = self.diag.boot()
             self.cal = d.build_calibration(values) if values is not None else self.start_cal
         self.rx = build_com_rx(self.spec, d.node, d.signal_map, self.cal.rx_timeout_periods)
         self.app = d.app_class(self.cal, self.rx)
@@ -203,7 +207,6 @@ class EcuNode:
         self.app.exec_kick = self.executive.kick
         self.conflicts = ConflictLog(self.rx)  # for the bench, which knows what it sent
         self.programming = False
-        self.comm_tx = True
 
     # ------------------------------------------------------------------ the UDS server's port
     def set_programming(self, on: bool) -> None:
@@ -216,7 +219,6 @@ class EcuNode:
         """UDS 0x28: the normal messages stop (and their alive counters with them, so that a
         receiver sees no gap when they resume); the tick-end frame, the ECU's actuator output
         in this bench, never does."""
-        self.comm_tx = on
         for m in self.tx.messages:
             m.stopped = not on and not m.tick_end
 
@@ -236,8 +238,9 @@ class EcuNode:
         fid = msg.arbitration_id
         if fid == self._sync_id and not msg.is_extended_id and not msg.is_error_frame:
             return self._sync_ok(msg)
-        if (self.diag is not None and not msg.is_extended_id and not msg.is_remote_frame
-                and not msg.is_error_frame and self.diag.server.on_frame(fid, bytes(msg.data))):
+        if (fid in self._uds_ids and self.diag is not None and not msg.is_extended_id
+                and not msg.is_remote_frame and not msg.is_error_frame):
+            self.diag.server.on_frame(fid, bytes(msg.data))
             return False
         # An error frame's id is its error class (SocketCAN: CAN_ERR_RESTARTED is 0x100, the id
         # of ETB_SENSORS): the acceptance filter drops it like a remote frame.

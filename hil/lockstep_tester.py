@@ -57,12 +57,6 @@ class _TickConnection(BaseConnection):
     def is_open(self) -> bool:
         return self.opened
 
-    def __enter__(self) -> _TickConnection:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     def specific_send(self, payload: bytes, timeout: float | None = None) -> None:
         if not self.tester.isotp.send(bytes(payload)):
             raise UdsFailed("hil run --flash", "send", "the tester's ISO-TP is still busy")

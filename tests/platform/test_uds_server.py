@@ -70,8 +70,7 @@ def test_flash_then_reset_boots_the_new_image(tester: UdsTester) -> None:
     assert did(tester, d.DID_ACTIVE_BANK) == b"\x01"
     assert int.from_bytes(did(tester, d.DID_IMAGE_CRC), "big") == read_header(image).payload_crc
     assert did(tester, d.DID_BOOT_COUNT) == (2).to_bytes(4, "big")
-    fresh = type(node.cal)  # the calibration record the image's values built
-    assert isinstance(node.cal, fresh) and node.cal is not node.start_cal
+    assert node.cal is not node.start_cal  # the calibration record the image's values built
     assert node.cal == node.definition.build_calibration(NEW_GAINS)
     # and the next download goes to the other bank
     assert flash(tester, image_for("etb", {}, (1, 2, 4))) == b"\x71\x01\xff\x01\x00"
