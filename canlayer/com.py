@@ -62,10 +62,12 @@ from canlayer.e2e import (
     E2eLayout,
     E2ERxState,
     e2e_check,
+    e2e_lost,
     e2e_reset,
     protect,
 )
 from canlayer.intwidth import I32, I64, U8, U32, U32_MAX
+from canlayer.secoc import SECURED_LENGTH, SecOcLayout, SecOcRxState, SecOcTx, secoc_verify, secure
 
 RX_FIFO_DEPTH = 64  # frames; a deeper backlog than this means the tick is starved anyway
 E2E_ERR_INC = 3  # error bucket: added per E2E-rejected frame (see module docstring, 4.)
@@ -87,7 +89,8 @@ class RxMessage:
 
     __slots__ = ("layout", "e2e", "e2e_state", "timeout_ticks", "slots", "values",
                  "last_ok_tick", "timed_out", "timeouts", "fresh", "n_unprotected",
-                 "err_bucket", "invalid", "invalidations")
+                 "err_bucket", "invalid", "invalidations", "secoc", "secoc_state",
+                 "wire_length")
 
     timeout_ticks: I32
     last_ok_tick: I32
@@ -98,11 +101,15 @@ class RxMessage:
     err_bucket: U8
     invalid: bool
     invalidations: U32
+    wire_length: I32
 
     def __init__(self, layout: FrameLayout, e2e: E2eLayout | None, timeout_ticks: int,
-                 slots: dict[str, int] | None = None) -> None:
+                 slots: dict[str, int] | None = None, secoc: SecOcLayout | None = None) -> None:
         self.layout = layout
         self.e2e = e2e
+        self.secoc = secoc  # authenticated (canlayer.secoc): checked before E2E
+        self.secoc_state = SecOcRxState()
+        self.wire_length = SECURED_LENGTH if secoc is not None else layout.length
         self.e2e_state = E2ERxState()
         self.timeout_ticks = timeout_ticks
         self.slots = dict(slots or {})
@@ -158,7 +165,7 @@ class ComRx:
         if m is None:
             self.filtered_id = inc_u32(self.filtered_id)
             return None
-        if len(data) != m.layout.length:
+        if len(data) != m.wire_length:
             self.filtered_length = inc_u32(self.filtered_length)
             return None
         return m
@@ -176,6 +183,15 @@ class ComRx:
         fifo.append((m, data))
 
     def _check(self, m: RxMessage, data: bytes, tick: int) -> bool:
+        secoc = m.secoc
+        if secoc is not None:
+            if not secoc_verify(m.secoc_state, data, secoc):
+                # lost to the layer below, like a frame with a bad CRC: it widens the E2E
+                # counter window (a burst costs only its own frames) and fills the bucket
+                e2e_lost(m.e2e_state)
+                e2e_error(m)
+                return False
+            data = data[:secoc.auth_length]
         e2e = m.e2e
         if e2e is None:
             m.n_unprotected = inc_u32(m.n_unprotected)
@@ -229,11 +245,19 @@ class ComRx:
             n += m.e2e_state.n_repeated + m.e2e_state.n_wrong_sequence
         return n
 
-    def rejected(self) -> int:
-        """Every E2E rejection of every received message (bad CRC, repeated, wrong sequence)."""
+    def rejected_mac(self) -> int:
+        """Frames refused by SecOC (wrong MAC, a replayed freshness value, wrong length)."""
         n = 0
         for m in self.by_id.values():
-            n += m.e2e_state.rejected()
+            n += m.secoc_state.n_mac_fail
+        return n
+
+    def rejected(self) -> int:
+        """Every rejection of every received message: E2E (bad CRC, repeated, wrong sequence)
+        and SecOC (MAC)."""
+        n = 0
+        for m in self.by_id.values():
+            n += m.e2e_state.rejected() + m.secoc_state.n_mac_fail
         return n
 
     def invalidations(self) -> int:
@@ -327,7 +351,8 @@ class AttrBinding:
 class TxMessage:
     """One transmitted message: its schedule (``period`` ticks), alive counter and binding."""
 
-    __slots__ = ("layout", "e2e", "period", "counter", "sent", "binding", "tick_end", "stopped")
+    __slots__ = ("layout", "e2e", "period", "counter", "sent", "binding", "tick_end", "stopped",
+                 "secoc", "secoc_tx")
 
     period: I32
     counter: I32
@@ -336,9 +361,12 @@ class TxMessage:
     stopped: bool  # UDS CommunicationControl: not sent, its alive counter does not move
 
     def __init__(self, layout: FrameLayout, e2e: E2eLayout | None, period: int,
-                 binding: Binding | None = None, tick_end: bool = False) -> None:
+                 binding: Binding | None = None, tick_end: bool = False,
+                 secoc: SecOcLayout | None = None) -> None:
         self.layout = layout
         self.e2e = e2e
+        self.secoc = secoc  # authenticated (canlayer.secoc): secured after E2E protection
+        self.secoc_tx = SecOcTx()
         self.period = period
         self.counter = 0
         self.sent = 0
@@ -362,9 +390,10 @@ class ComTx:
         return self.by_name[name]
 
     def encode(self, m: TxMessage, values: Sequence[int], counter: int = -1) -> bytearray:
-        """Pack and protect one frame. ``counter`` -1 uses and advances the message's alive
-        counter; any other value is sent as is and the counter is left alone (a fault
-        injection that repeats a counter)."""
+        """Pack and protect one frame (and secure it, if it is authenticated). ``counter`` -1
+        uses and advances the message's alive counter; any other value is sent as is and the
+        counter is left alone (a fault injection that repeats a counter). A secured frame
+        whose freshness counter is used up comes back empty (``canlayer.secoc``)."""
         data = m.layout.pack(values)
         e2e = m.e2e
         if e2e is not None:
@@ -372,6 +401,12 @@ class ComTx:
                 counter = m.counter
                 m.counter = (counter + 1) & COUNTER_MASK
             protect(data, counter, e2e)
+        secoc = m.secoc
+        if secoc is not None:
+            fv: I64 = m.secoc_tx.next_fv()
+            if fv < 0:
+                return bytearray()
+            data = secure(data, fv, secoc)
         m.sent = inc_u32(m.sent)
         return data
 
@@ -385,7 +420,9 @@ class ComTx:
         """Append ``(frame_id, data)`` of every message due at ``tick`` to ``out``."""
         for m in self.messages:
             if tick % m.period == 0 and m.binding is not None and not m.stopped:
-                out.append((m.layout.frame_id, self.encode(m, m.binding())))
+                data = self.encode(m, m.binding())
+                if data:
+                    out.append((m.layout.frame_id, data))
 
 
 __all__ = [

@@ -20,6 +20,12 @@ Conventions read from the DBC (each refused with one :class:`DbcError` line if v
   (ISO-TP frames, event-driven, no E2E): an ECU's physical request and response ids and the
   bus's functional request id (``BusSpec.diag_ids``). They are not COM messages: the per-node
   sets below leave them out.
+* ``SecOC`` (message attribute, 1): an E2E-protected message that is authenticated when the
+  bus runs SecOC (``canlayer.secoc``; the calibration's ``secoc``): :meth:`BusSpec.secured`
+  turns it into its secured frame, 16 bytes of CAN FD (the authentic PDU padded to 8 bytes,
+  the 32-bit freshness value, the truncated MAC), keyed per ECU (the DBC file's name:
+  ``etb``, ``winch``, ``bench``). The run's ``bus.dbc`` then describes the secured frames,
+  ``SecOcFreshness`` and ``SecOcMac`` included, so cantools decodes their logs.
 * Senders (``BO_ ... NODE``) and signal receivers give each node's TX and RX sets.
 * Value tables (``VAL_``) name enum values, e.g. ``EcuState``.
 * Every scale is a power of two with offset 0, so raw values are the firmware's Q values.
@@ -29,18 +35,32 @@ Reads are bounded: a DBC must be a regular file of at most ``DBC_MAX_BYTES``.
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import os
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cantools
 from cantools.database.can import Database, Message, Signal
+from cantools.database.can.formats.dbc import dbc_writer
+from cantools.database.conversion import IdentityConversion
 
 from canlayer.codec import FrameLayout, SignalField
 from canlayer.e2e import COUNTER_BYTE, DATA_ID_MAX, E2eLayout, protect
+from canlayer.secoc import (
+    FV_BYTE,
+    FV_BYTES,
+    MAC_BYTE,
+    MAC_BYTES,
+    SECURED_LENGTH,
+    MacKey,
+    SecOcLayout,
+    derive_key,
+    secure,
+)
 from canlayer.timebase import TICK_US
 
 DBC_DIR_DEFAULT = Path(__file__).resolve().parents[1] / "dbc"
@@ -54,6 +74,8 @@ ROLE_COUNTER = "Counter"
 DATA_ID_ATTR = "E2E_DataId"
 TICK_END_ATTR = "HilTickEnd"
 DIAG_ATTR = "DiagRole"
+SECOC_ATTR = "SecOC"
+SECOC_FV_SIGNAL, SECOC_MAC_SIGNAL = "SecOcFreshness", "SecOcMac"
 DIAG_PHYS_REQ, DIAG_PHYS_RESP, DIAG_FUNC_REQ = "PhysReq", "PhysResp", "FuncReq"
 SYNC_TICK_SIGNAL = "SyncTickHigh"  # BENCH_SYNC: the tick's bits above the E2E counter
 
@@ -169,7 +191,9 @@ class MessageSpec:
 
     ``layout`` packs/unpacks raw values; ``e2e`` is None for an unprotected message;
     ``cycle_ticks`` is None for an event message; ``crc_index``/``counter_index`` are positions
-    in the value tuples; ``choices`` maps signal name to its value table.
+    in the value tuples; ``choices`` maps signal name to its value table. ``secoc_capable``:
+    the DBC marks it ``SecOC``; ``secoc`` is set on the secured bus (:meth:`BusSpec.secured`),
+    where ``length`` is the secured frame's and ``layout`` stays the authentic PDU's.
     """
 
     name: str
@@ -188,6 +212,8 @@ class MessageSpec:
     source: str
     choices: dict[str, dict[int, str]]
     diag_role: str | None = None  # PhysReq, PhysResp, FuncReq: a UDS channel, not COM
+    secoc_capable: bool = False
+    secoc: SecOcLayout | None = None
 
     @property
     def signal_names(self) -> tuple[str, ...]:
@@ -199,9 +225,11 @@ class MessageSpec:
         return tuple(i for i in range(len(self.layout.names))
                      if i not in (self.crc_index, self.counter_index))
 
-    def encode(self, values: Sequence[int], counter: int | None = None) -> bytearray:
+    def encode(self, values: Sequence[int], counter: int | None = None,
+               fv: int | None = None) -> bytearray:
         """Pack ``values`` (signal order; E2E positions may hold anything) and protect them
-        with ``counter`` if the message is E2E-protected (offline helper: tests, tools)."""
+        with ``counter`` if the message is E2E-protected, and secure them with the freshness
+        value ``fv`` if it is authenticated (offline helper: tests, tools)."""
         vals = list(values)
         if self.e2e is not None:
             vals[self.crc_index] = 0  # type: ignore[index]
@@ -211,10 +239,15 @@ class MessageSpec:
             if counter is None:
                 raise ValueError(f"{self.name} is E2E-protected: give a counter")
             protect(data, counter, self.e2e)
+        if self.secoc is not None:
+            if fv is None:
+                raise ValueError(f"{self.name} is authenticated (SecOC): give a freshness value")
+            return secure(data, fv, self.secoc)
         return data
 
     def decode(self, data: bytes | bytearray) -> dict[str, int]:
-        return self.layout.unpack_dict(data)
+        """The authentic PDU's raw values (a secured frame's freshness value and MAC left out)."""
+        return self.layout.unpack_dict(data[:self.layout.length])
 
 
 def _message_spec(db: Database, m: Message, source: str) -> MessageSpec:
@@ -267,6 +300,10 @@ def _message_spec(db: Database, m: Message, source: str) -> MessageSpec:
         e2e = E2eLayout(data_id)
     elif roles:
         raise DbcError(f"{m.name}: signals typed {ROLE_ATTR} but no {DATA_ID_ATTR}")
+    secoc_capable = bool(_attr(m, SECOC_ATTR))
+    if secoc_capable and e2e is None:
+        raise DbcError(f"{m.name}: {SECOC_ATTR} needs an E2E-protected message (its data id "
+                       "is the MAC's)")
     cycle = m.cycle_time or None
     cycle_ticks = None
     if cycle is not None:
@@ -274,6 +311,10 @@ def _message_spec(db: Database, m: Message, source: str) -> MessageSpec:
             raise DbcError(f"{m.name}: cycle time {cycle} ms is not a whole number of "
                            f"{TICK_US} us ticks")
         cycle_ticks = cycle * 1000 // TICK_US
+    if m.length > 8:
+        raise DbcError(f"{m.name}: {m.length}-byte frames are not declared in a DBC here: the "
+                       "only longer ones are SecOC's secured frames, which the bench builds from "
+                       f"a {SECOC_ATTR} message of up to 8 bytes")
     receivers = frozenset(r for s in m.signals for r in s.receivers)
     choices = {s.name: {int(k): str(v) for k, v in s.choices.items()}
                for s in m.signals if s.choices}
@@ -283,8 +324,25 @@ def _message_spec(db: Database, m: Message, source: str) -> MessageSpec:
         crc_index=crc_index, counter_index=counter_index,
         tick_end=bool(_attr(m, TICK_END_ATTR)), layout=FrameLayout(m.frame_id, m.name, m.length,
                                                                  tuple(fields)),
-        message=m, source=source, choices=choices, diag_role=diag,
+        message=m, source=source, choices=choices, diag_role=diag, secoc_capable=secoc_capable,
     )
+
+
+def _secured_message(m: Message) -> Message:
+    """The cantools message of ``m``'s secured frame (for ``bus.dbc``): CAN FD, 16 bytes, its
+    signals and the freshness value and MAC after the padded authentic PDU."""
+    receivers = sorted({r for s in m.signals for r in s.receivers})
+    extra = [Signal(SECOC_FV_SIGNAL, FV_BYTE * 8, FV_BYTES * 8, receivers=receivers,
+                    conversion=IdentityConversion(is_float=False), minimum=0,
+                    maximum=(1 << (FV_BYTES * 8)) - 1,
+                    comment="SecOC freshness value (32-bit message counter, sent whole)"),
+             Signal(SECOC_MAC_SIGNAL, MAC_BYTE * 8, MAC_BYTES * 8, receivers=receivers,
+                    conversion=IdentityConversion(is_float=False), minimum=0,
+                    maximum=(1 << (MAC_BYTES * 8)) - 1,
+                    comment="SecOC truncated MAC (HMAC-SHA256, first 32 bits)")]
+    return Message(m.frame_id, m.name, SECURED_LENGTH, [*m.signals, *extra],
+                   comment=m.comment, senders=list(m.senders), cycle_time=m.cycle_time,
+                   dbc_specifics=m.dbc, is_fd=True, strict=True)
 
 
 
@@ -335,6 +393,8 @@ class BusSpec:
 
     def __init__(self, paths: Iterable[str | os.PathLike[str]]) -> None:
         self.paths = tuple(Path(p) for p in paths)
+        self.secoc_key_id: int | None = None  # set on the secured bus (:meth:`secured`)
+        self.plain: BusSpec = self  # the bus without SecOC (itself, unless secured)
         self.databases: list[Database] = []
         self.messages: list[MessageSpec] = []
         self.by_name: dict[str, MessageSpec] = {}
@@ -369,6 +429,26 @@ class BusSpec:
             if len(ends) > 1:
                 raise DbcError(f"node {node} has more than one {TICK_END_ATTR} message: "
                                f"{', '.join(ends)}")
+
+    def secured(self, project_key: bytes, key_id: int) -> BusSpec:
+        """The same bus with SecOC on: every ``SecOC`` message becomes its secured frame, keyed
+        by ``derive_key(project_key, key_id, ECU)``, ECU the name of its DBC file."""
+        out = copy.copy(self.plain)
+        keys: dict[str, MacKey] = {}
+        out.messages = []
+        for m in self.plain.messages:
+            if m.secoc_capable and m.secoc is None:
+                assert m.e2e is not None
+                ecu = Path(m.source).stem
+                if ecu not in keys:
+                    keys[ecu] = MacKey(derive_key(project_key, key_id, ecu))
+                m = replace(m, length=SECURED_LENGTH, message=_secured_message(m.message),
+                            secoc=SecOcLayout(m.e2e.data_id, m.layout.length, keys[ecu]))
+            out.messages.append(m)
+        out.by_name = {m.name: m for m in out.messages}
+        out.by_id = {m.frame_id: m for m in out.messages}
+        out.secoc_key_id = key_id
+        return out
 
     def __iter__(self) -> Iterator[MessageSpec]:
         return iter(self.messages)
@@ -435,5 +515,10 @@ class BusSpec:
             merged.add_dbc_file(str(path))  # takes the last file's nodes and definitions
             nodes += [n for n in merged.nodes if n.name not in {x.name for x in nodes}]
         merged.nodes[:] = nodes
+        secured = {m.name: m.message for m in self.messages if m.secoc is not None}
+        merged.messages[:] = [secured.get(m.name, m) for m in merged.messages]
+        if secured and merged.dbc is not None:  # the secured frames are FD: say so
+            merged.dbc.attribute_definitions.setdefault(
+                "VFrameFormat", dbc_writer.ATTRIBUTE_DEFINITION_VFRAMEFORMAT)
         merged.refresh()
         return merged.as_dbc_string()

@@ -290,6 +290,13 @@ def _accept(state: E2ERxState, counter: U8, crc: U16) -> None:
     state.n_ok = _inc_u16(state.n_ok)
 
 
+def e2e_lost(state: E2ERxState) -> None:
+    """A frame of this message was refused below E2E (SecOC: its MAC): counted like a bad CRC
+    in ``lost``, so that the gap it leaves in the counter sequence is explained (rule 1)."""
+    if state.lost < LOST_CAP:
+        state.lost += 1
+
+
 def e2e_check(state: E2ERxState, payload: bytes | bytearray, layout: E2eLayout) -> int:
     """Check one received frame against ``state`` and update it; returns an ``E2E_*`` constant.
 
@@ -303,8 +310,7 @@ def e2e_check(state: E2ERxState, payload: bytes | bytearray, layout: E2eLayout) 
         crc_ok = crc == crc16_profile5(payload, layout.data_id)
     if not crc_ok:
         state.n_bad_crc = _inc_u16(state.n_bad_crc)
-        if state.lost < LOST_CAP:
-            state.lost += 1
+        e2e_lost(state)
         return E2E_BAD_CRC
     counter: U8 = payload[COUNTER_BYTE]
     last = state.last_counter

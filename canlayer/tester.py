@@ -6,7 +6,9 @@ kept per message (the idea of ``cantools.tester.Tester``, on our raw-integer cod
     tester.send("ETB_SENSORS", counter=3, corrupt=True, Tps1Raw=...)   # a bad frame on purpose
 
 Unnamed signals are 0; E2E-protected messages get their own alive counter (advanced per frame
-unless ``counter`` is given) and CRC. Offline helper for tests, tools and the flash tester.
+unless ``counter`` is given) and CRC; on a secured bus (``BusSpec.secured``) authenticated ones
+their own freshness value (advanced per frame) and MAC, in a CAN FD frame. Offline helper for
+tests, tools and the flash tester.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ class BusTester:
         self.spec = spec
         self.deliver = deliver
         self.counters: dict[str, int] = {}
+        self.fvs: dict[str, int] = {}  # SecOC: the last freshness value sent, per message
         self.sent: dict[str, int] = {}
 
     def frame(self, message: str, *, counter: int | None = None, corrupt: bool = False,
@@ -39,11 +42,15 @@ class BusTester:
         if m.e2e is not None and counter is None:
             counter = self.counters.get(message, 0)
             self.counters[message] = (counter + 1) & COUNTER_MASK
-        data = m.encode(values, counter)
+        fv = None
+        if m.secoc is not None:
+            fv = self.fvs[message] = self.fvs.get(message, 0) + 1
+        data = m.encode(values, counter, fv)
         if corrupt:
             data[0] ^= 0x5A
         self.sent[message] = self.sent.get(message, 0) + 1
-        return can.Message(arbitration_id=m.frame_id, data=data, is_extended_id=False)
+        return can.Message(arbitration_id=m.frame_id, data=data, is_extended_id=False,
+                           is_fd=len(data) > 8)
 
     def send(self, message: str, **kw: int) -> can.Message:
         """Build :meth:`frame` and hand it to ``deliver`` (the node's receive interrupt)."""

@@ -41,8 +41,10 @@ from canlayer.e2e import E2E_OK, E2ERxState, e2e_check
 from canlayer.message import data_frame, fd_frame
 from canlayer.params import ParamSet
 from canlayer.rxaudit import ConflictLog
+from canlayer.secoc import SecOcRxState, secoc_verify
 from canlayer.timebase import TICK_US
 from firmware.common.executive import Executive
+from firmware.common.secoc_cal import SECOC_OFF, SecOcCal
 from firmware.common.signals import FwSignal
 from firmware.common.states import STATE_NAMES
 from firmware.diag import EcuDiag
@@ -111,7 +113,7 @@ def build_com_rx(spec: BusSpec, node: str, signal_map: Mapping[tuple[str, str], 
             continue
         slots = {fw.var: i for i, fw in _mapped(m, signal_map)}
         timeout = (m.cycle_ticks or 0) * timeout_periods
-        boxes.append(RxMessage(m.layout, m.e2e, timeout, slots))
+        boxes.append(RxMessage(m.layout, m.e2e, timeout, slots, m.secoc))
     return ComRx(boxes)
 
 
@@ -130,7 +132,7 @@ def build_com_tx(spec: BusSpec, node: str, signal_map: Mapping[tuple[str, str], 
         if m.cycle_ticks is None:
             raise DbcError(f"{m.name}: an ECU message without GenMsgCycleTime")
         binding = AttrBinding(source, entries, len(m.signal_names))
-        msgs.append(TxMessage(m.layout, m.e2e, m.cycle_ticks, binding, m.tick_end))
+        msgs.append(TxMessage(m.layout, m.e2e, m.cycle_ticks, binding, m.tick_end, m.secoc))
     return ComTx(msgs)
 
 
@@ -158,11 +160,9 @@ class EcuNode:
         self.reset_pending = False  # UDS 0x11: reboot at the end of this tick
         self.resets = 0
         self.uds_frames_sent = 0
+        self.sync_e2e = E2ERxState()  # the lockstep trigger is checked like any protected frame
+        self.sync_secoc = SecOcRxState()
         self._boot(tick_count=0)
-        syncs = [m for m in self.spec.sent_by([BENCH_NODE]) if m.tick_end]
-        self._sync = syncs[0] if syncs else None
-        self._sync_tick = SyncTick(self._sync) if self._sync is not None else None
-        self._sync_id = syncs[0].frame_id if syncs else -1
         self._tick_end_ids = frozenset(m.frame_id for m in self.spec.sent_by([d.node])
                                        if m.tick_end)
         # the UDS channel's request ids: only these frames go to the server (the rest to COM)
@@ -170,7 +170,6 @@ class EcuNode:
         if self.diag is not None:
             phys, _resp, func = self.diag.ids
             self._uds_ids = frozenset(i for i in (phys, func) if i is not None)
-        self.sync_e2e = E2ERxState()  # the lockstep trigger is checked like any protected frame
         self.sync_rejected = 0  # syncs that did not tick the ECU (any reason below)
         self.sync_rejected_filtered = 0  # remote frame or wrong length
         self.sync_rejected_stale = 0  # names another tick than the ECU's next (a replay)
@@ -192,21 +191,44 @@ class EcuNode:
         alive counters of the frames it sends: the lockstep plant accepts a tick-end frame
         only in sequence (a real ECU restarts its counters, and its receivers resynchronise)."""
         d = self.definition
-        counters = [m.counter for m in self.tx.messages] if hasattr(self, "tx") else None
+        old = (self.tx, self.rx) if hasattr(self, "tx") else None
         if self.diag is not None:
             values = self.diag.boot()
             self.cal = d.build_calibration(values) if values is not None else self.start_cal
+        self.spec = self._bus(getattr(self.cal, "secoc", SECOC_OFF))
         self.rx = build_com_rx(self.spec, d.node, d.signal_map, self.cal.rx_timeout_periods)
         self.app = d.app_class(self.cal, self.rx)
         self.tx = build_com_tx(self.spec, d.node, d.signal_map, self.app)
-        if counters is not None:
-            for m, counter in zip(self.tx.messages, counters, strict=True):
-                m.counter = counter
+        if old is not None:
+            # the alive counters, and the SecOC freshness values both ways (a real ECU keeps
+            # those in NVM: a freshness value that restarted would make old frames fresh)
+            for m, was in zip(self.tx.messages, old[0].messages, strict=True):
+                m.counter = was.counter
+                m.secoc_tx = was.secoc_tx
+            for m in self.rx.by_name.values():
+                m.secoc_state = old[1].by_name[m.layout.name].secoc_state
+        syncs = [m for m in self.spec.sent_by([BENCH_NODE]) if m.tick_end]
+        self._sync = syncs[0] if syncs else None
+        self._sync_tick = SyncTick(self._sync) if self._sync is not None else None
+        self._sync_id = syncs[0].frame_id if syncs else -1
         self.executive = Executive(self.app, com_tx=self.tx.run)
         self.executive.tick_count = tick_count
         self.app.exec_kick = self.executive.kick
         self.conflicts = ConflictLog(self.rx)  # for the bench, which knows what it sent
         self.programming = False
+
+    def _bus(self, secoc: SecOcCal) -> BusSpec:
+        """The bus as the calibration the ECU booted sets it up: with SecOC, the secured frames
+        under the key the project key and ``secoc_key_id`` give (boot code)."""
+        plain = self.spec.plain
+        if not secoc.enabled:
+            return plain
+        if self.spec.secoc_key_id == secoc.key_id:
+            return self.spec  # the bus it was given is secured so already
+        if self.key is None:
+            raise DbcError(f"{self.definition.target}: the calibration turns SecOC on, but the "
+                           "ECU has no project key to derive its key from")
+        return plain.secured(self.key, secoc.key_id)
 
     # ------------------------------------------------------------------ the UDS server's port
     def set_programming(self, on: bool) -> None:
@@ -266,13 +288,19 @@ class EcuNode:
         if named != tick & fresh.mask:
             self.sync_rejected += 1
             self.sync_rejected_stale += 1
-            if named == (tick - 1) & fresh.mask:
+            if named == (tick - 1) & fresh.mask and sync.secoc is None:
                 # A second sync for the tick just run: a copy of the one the ECU ticked on, or
                 # the genuine one, if the ECU ticked on a forgery first. The plant never sends
                 # one, so it is a second sender either way (the bench's verdict counts it).
+                # With SecOC no forgery can have ticked the ECU: a stale sync is only refused.
                 self.sync_duplicates += 1
             return False
         assert sync.e2e is not None
+        if sync.secoc is not None:
+            if not secoc_verify(self.sync_secoc, data, sync.secoc):
+                self.sync_rejected += 1
+                return False
+            data = data[:sync.secoc.auth_length]
         if e2e_check(self.sync_e2e, data, sync.e2e) != E2E_OK:
             self.sync_rejected += 1
             return False
@@ -293,7 +321,8 @@ class EcuNode:
         else:
             self.executive.tick()
         self.conflicts.poll(self.executive.tick_count - 1)
-        make = fd_frame if self.fd else data_frame
+        # a secured bus is CAN FD whatever the ECU was started with (the frames are 16 bytes)
+        make = fd_frame if self.fd or self.spec.secoc_key_id is not None else data_frame
         out = [make(fid, data) for fid, data in self.tx.out]
         if self.diag is not None:
             # the UDS channel after the tick's control work (it never delays the 1 ms task);
@@ -330,6 +359,7 @@ class EcuNode:
             "dtcs": dtcs,
             "rejected_crc": rx.rejected_crc(),
             "rejected_counter": rx.rejected_counter(),
+            "rejected_mac": rx.rejected_mac(),
             "rx_invalidations": rx.invalidations(),
             "rx_timeouts": rx.timeouts(),
             "sync_rejected": self.sync_rejected,
@@ -338,6 +368,7 @@ class EcuNode:
             + self.sync_rejected_stale,
             "sync_rejected_stale": self.sync_rejected_stale,
             "sync_rejected_filtered": self.sync_rejected_filtered,
+            "sync_rejected_mac": self.sync_secoc.n_mac_fail,
             "sync_duplicates": self.sync_duplicates,
             "rx_conflicts": rx.conflicts(),
             "rx_resyncs": rx.resyncs(),

@@ -190,8 +190,9 @@ def _cmd_run_system(args: argparse.Namespace) -> int:
               f"plant {ct['plant_filtered_foreign_ids']}")
     fd = m["can_fd_data_bitrate"]
     bus = f"CAN FD 1/{fd / 1e6:g} Mbit/s" if fd else "classic CAN 1 Mbit/s"
-    print(f"bus_load_dbc_pct         {m['bus_load_dbc_pct']:.2f} ({bus}, worst case; classic "
-          f"CAN: {m['bus_load_dbc_pct_classic']:.2f})")
+    classic = m["bus_load_dbc_pct_classic"]
+    print(f"bus_load_dbc_pct         {m['bus_load_dbc_pct']:.2f} ({bus}, worst case; "
+          + (f"classic CAN: {classic:.2f})" if classic is not None else "SecOC: CAN FD only)"))
     print(f"realtime_factor          {m['realtime_factor']:.3f}")
     print(f"results in {args.out}/ (metrics.json, frames.log, bus.dbc, "
           f"{', '.join(f'{x}/' for x in members)})")
@@ -502,6 +503,9 @@ def _main(argv: list[str] | None) -> int:
                     choices=sorted(targets) + systems(targets))
     bl.add_argument("--can-fd", type=float, default=0.0, metavar="MBIT_S",
                     help="CAN FD with bit-rate switch, data phase MBIT_S Mbit/s (0: classic)")
+    bl.add_argument("--secoc", action="store_true",
+                    help="the bus with authenticated frames (SecOC: 16-byte CAN FD frames; "
+                         "needs --can-fd)")
     for cmd, what, toml_help in (
             ("params", "calibration", "the full default calibration as a TOML file (for --cal)"),
             ("plant-params", "plant", "the full default plant as a TOML file (for hil run "
@@ -593,6 +597,14 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         spec = targets[names[0]].bus_spec([targets[n] for n in names[1:]])
         fd = fd_bitrate(args.can_fd)
         bus = f"CAN FD 1/{fd / 1e6:g} Mbit/s" if fd else "1 Mbit/s"
+        if args.secoc:
+            from canlayer.image import DEV_KEY_PATH, load_key
+            from hil.config import RunError
+
+            if not fd:
+                raise RunError("--secoc needs --can-fd MBIT_S: the secured frames are 16 bytes")
+            spec = spec.secured(load_key(DEV_KEY_PATH), 0)  # the key changes no length
+            bus += " with SecOC"
         for lockstep in (True, False):
             r = bus_load_from_dbc(spec, lockstep=lockstep, fd_data_bitrate=fd)
             print(f"{'lockstep' if lockstep else 'realtime'}: {r['total_pct']:.2f} % "

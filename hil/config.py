@@ -19,6 +19,7 @@ from canlayer.dbc import BusSpec, DbcError
 from canlayer.image import DEV_KEY_PATH, ImageError, load_key
 from canlayer.timebase import TICK_S
 from canlayer.transport import resolve_transport
+from firmware.common.secoc_cal import SecOcCal, secoc_cal
 from hil.rt import RT_MODES
 from hil.targets import Target, TargetError, get_target
 from plant_emulator.faults import Fault, parse_fault
@@ -95,8 +96,16 @@ class RunConfig:
         return get_target(self.target)
 
     def bus_spec(self) -> BusSpec:
-        """The run's bus: the target's DBCs (and those of the targets sharing the bus)."""
-        return self.get_target().bus_spec([get_target(t) for t in self.bus_targets])
+        """The run's bus: the target's DBCs (and those of the targets sharing the bus), secured
+        (SecOC, ``canlayer.secoc``) when the ECU's start calibration turns it on."""
+        spec = self.get_target().bus_spec([get_target(t) for t in self.bus_targets])
+        secoc = self.secoc()
+        return spec.secured(self.key(), secoc.key_id) if secoc.enabled else spec
+
+    def secoc(self) -> SecOcCal:
+        """The SecOC setting of the ECU's start calibration (``--cal``, ``--set``)."""
+        t = self.get_target()
+        return secoc_cal(t.ecu.params.resolve(self.calibration_overrides(t)))
 
     def calibration_overrides(self, target: Target | None = None) -> dict[str, Any]:
         """The calibration file's values, the target options (one given on the command line
@@ -217,6 +226,13 @@ def validate(cfg: RunConfig) -> tuple[Target, Sequence[float], BusSpec]:
         raise RunError("bad --out '': an output directory expected")
     cfg.key()
     _check_flash(cfg, target)
+    try:
+        secoc = cfg.secoc()
+    except ValueError as exc:  # CalibrationError
+        raise RunError(str(exc)) from None
+    if secoc.enabled and not cfg.fd:
+        raise RunError("--set secoc=on needs CAN FD (--can-fd MBIT_S, e.g. --can-fd 2): the "
+                       "secured frames are 16 bytes")
     if cfg.profile is None and not cfg.profile_csv:
         cfg.profile = target.default_profile
     try:

@@ -52,7 +52,8 @@ def run_ecu(target_name: str, transport: str, channel: str | None, nvm: str, key
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        bus = open_bus(choice.interface, choice.channel)
+        # CAN FD capable: an image that turns SecOC on makes the ECU's frames 16-byte FD ones
+        bus = open_bus(choice.interface, choice.channel, fd=True)
     except TransportError as exc:
         raise RunError(str(exc)) from None
     boot = node.diag.info.as_dict() if node.diag is not None else {}

@@ -130,15 +130,17 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "bus_load_pct": measured.get("max_pct", dbc_load["total_pct"]),
         "bus_load_dbc_pct": dbc_load["total_pct"],
         "can_fd_data_bitrate": cfg.fd_data_bitrate,
-        "frames_rejected": e["rejected_crc"] + e["rejected_counter"],
+        "frames_rejected": e["rejected_crc"] + e["rejected_counter"] + e["rejected_mac"],
         "frames_rejected_crc": e["rejected_crc"],
         "frames_rejected_counter": e["rejected_counter"],
+        "frames_rejected_mac": e["rejected_mac"],  # SecOC: a wrong MAC or a replay
         "frames_rejected_by_plant": plant["plant"]["command_rejected_crc"]
-        + plant["plant"]["command_rejected_counter"],
+        + plant["plant"]["command_rejected_counter"] + plant["plant"]["command_rejected_mac"],
+        "secoc": cfg.secoc().enabled,
         "rx_invalidations": e["rx_invalidations"],
         "sync_rejected": e["sync_rejected"],
         "sync_rejected_by_kind": {k: e.get(f"sync_rejected_{k}", 0)
-                                  for k in ("crc", "counter", "stale", "filtered")},
+                                  for k in ("crc", "counter", "stale", "filtered", "mac")},
         "rx_timeouts": e["rx_timeouts"],
         # frames a CAN controller's acceptance filter drops: foreign ids, 29-bit, RTR, length
         "rx_filtered_ecu": e["rx_filtered_id"] + e["rx_filtered_format"]
@@ -149,7 +151,7 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
         "rx_filtered_plant_by_kind": pp.get("rx_filtered_by_kind"),
         "tick_end_rejected": pp.get("tick_end_rejected", 0),
         "frames_rejected_by_plant_all": plant["plant"]["rx_rejected_crc"]
-        + plant["plant"]["rx_rejected_counter"],
+        + plant["plant"]["rx_rejected_counter"] + plant["plant"]["rx_rejected_mac"],
         "rx_fifo_overruns": e["rx_fifo_overruns"],
         # E2E evidence of a second sender (hil.results.second_sender_frames)
         "rx_conflicts_ecu": e.get("rx_conflicts", 0),

@@ -133,6 +133,11 @@ def validate_system(sc: SystemConfig) -> list[RunConfig]:
             sc.interface, sc.channel = cfg.interface, cfg.channel
         cfg.interface, cfg.channel = sc.interface, sc.channel
         cfgs.append(cfg)
+    secoc = {m: c.secoc() for m, c in zip(sc.members, cfgs, strict=True)}
+    if len(set(secoc.values())) > 1:
+        shown = ", ".join(f"{m} secoc={'on' if s.enabled else 'off'} key id {s.key_id}"
+                          for m, s in secoc.items())
+        raise RunError(f"the members of {sc.name} share one bus, so one SecOC setting: {shown}")
     return cfgs
 
 
@@ -228,13 +233,14 @@ def bus_metrics(sc: SystemConfig, cfgs: Sequence[RunConfig], members: dict[str, 
     """What belongs to the bus, not to a member: load, frames, the cross-talk filtered."""
     spec = cfgs[0].bus_spec()
     planned = bus_load_from_dbc(spec, lockstep=True, fd_data_bitrate=sc.fd_data_bitrate)
-    classic = bus_load_from_dbc(spec, lockstep=True)
+    # a secured bus (SecOC) has 16-byte frames: it exists on CAN FD only
+    classic = bus_load_from_dbc(spec, lockstep=True) if spec.secoc_key_id is None else None
     first = next(iter(members.values()), {})
     return {
         "target": sc.name,
         "members": members,
         "bus_load_dbc_pct": planned["total_pct"],
-        "bus_load_dbc_pct_classic": classic["total_pct"],
+        "bus_load_dbc_pct_classic": classic["total_pct"] if classic else None,
         "can_fd_data_bitrate": sc.fd_data_bitrate,
         "bus_load_pct": first.get("bus_load_pct"),
         "frames_logged": first.get("frames_logged"),

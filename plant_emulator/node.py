@@ -117,7 +117,7 @@ class PlantNode:
         for m in spec.tx_order(played):
             if m.cycle_ticks is None:
                 raise DbcError(f"{m.name}: a plant message without GenMsgCycleTime")
-            txs.append(TxMessage(m.layout, m.e2e, m.cycle_ticks, None, m.tick_end))
+            txs.append(TxMessage(m.layout, m.e2e, m.cycle_ticks, None, m.tick_end, m.secoc))
         self.tx = ComTx(txs)
         sync_spec = next((m for m in spec.tx_order(played) if BENCH_NODE in m.senders), None)
         self._sync = next((t for t, m in zip(txs, spec.tx_order(played), strict=True)
@@ -125,7 +125,8 @@ class PlantNode:
         self._sync_tick = SyncTick(sync_spec) if sync_spec is not None else None
         rx_specs = spec.received_by(definition.nodes)
         self.rx = ComRx([RxMessage(m.layout, m.e2e,
-                                   (m.cycle_ticks or 0) * PLANT_RX_TIMEOUT_PERIODS)
+                                   (m.cycle_ticks or 0) * PLANT_RX_TIMEOUT_PERIODS, None,
+                                   m.secoc)
                          for m in rx_specs])
         ends = [m for m in rx_specs if m.tick_end]
         if len(ends) != 1:
@@ -258,9 +259,11 @@ class PlantNode:
             "frames_received": self.received,
             "command_rejected_crc": act.n_bad_crc,
             "command_rejected_counter": act.n_repeated + act.n_wrong_sequence,
+            "command_rejected_mac": self._awaited_rx.secoc_state.n_mac_fail,
             "tick_end_rejected": self.tick_end_rejected,
             "rx_rejected_crc": self.rx.rejected_crc(),
             "rx_rejected_counter": self.rx.rejected_counter(),
+            "rx_rejected_mac": self.rx.rejected_mac(),
             "rx_filtered": self.rx.filtered(),
             "rx_filtered_by_kind": {"id": self.rx.filtered_id, "format": self.rx.filtered_format,
                                     "length": self.rx.filtered_length},

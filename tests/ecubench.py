@@ -13,6 +13,7 @@ from collections.abc import Mapping
 import can
 
 from canlayer.dbc import BENCH_DBC, BusSpec, dbc_path
+from canlayer.image import DEV_KEY_PATH, load_key
 from canlayer.tester import BusTester
 from firmware.common.states import STATE_RUN
 from firmware.etb import ECU
@@ -34,8 +35,12 @@ class EcuBench:
     ticks the ECU; ``act(out)`` decodes the actuation frame of that tick."""
 
     def __init__(self, overrides: Mapping[str, object] | None = None,
-                 node: EcuNode | None = None) -> None:
+                 node: EcuNode | None = None, secoc: bool = False) -> None:
+        """``secoc``: the bus and the ECU with SecOC on (the development key, key id 0)."""
         self.spec = etb_spec()
+        if secoc:
+            self.spec = self.spec.secured(load_key(DEV_KEY_PATH), 0)
+            overrides = {**(overrides or {}), "secoc": 1}
         self.node = node if node is not None else make_ecu(ECU, self.spec, overrides)
         self.bus = BusTester(self.spec, self.node.on_frame)
 

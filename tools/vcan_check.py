@@ -502,6 +502,16 @@ def check_flash(work: Path) -> list[str]:
                         f"({len(b)})")
     if not any("7E0#" in w for w in a):
         problems.append("--flash on vcan0: no UDS request in frames.log")
+    # the run's bus is secured (SecOC): every COM frame 16 bytes of CAN FD, the UDS ones classic
+    m = json.loads((vcan / "metrics.json").read_text())
+    com = [w.split()[1] for w in a if not w.split()[1].startswith(("7E0#", "7E8#", "7DF#"))]
+    if not m.get("secoc") or not com or any(
+            "##" not in f or len(f.split("##")[1]) != 1 + 2 * 16 for f in com):
+        problems.append(f"--flash with SecOC on vcan0: secoc={m.get('secoc')}, not every one of "
+                        f"{len(com)} COM frames a 16-byte CAN FD frame")
+    rejected = (m.get("frames_rejected"), m.get("frames_rejected_by_plant_all"))
+    if any(rejected):
+        problems.append(f"--flash with SecOC on vcan0: frames rejected (ECU, plant) {rejected}")
     return problems
 
 

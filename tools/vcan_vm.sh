@@ -9,7 +9,10 @@
 #      the README's `candump -L vcan0 | cantools decode dbc/etb.dbc` decoding it
 #   4. canplayer -I run_unix/frames.log vcan0=CHANNEL (the unix run's log; CHANNEL its name there)
 #   5. hil run etb+winch --transport socketcan: both targets on vcan0 as one CAN FD bus (MTU 72)
-#   5b. hil run etb --flash IMAGE@0.1 --transport socketcan: a UDS download inside the run
+#   5b. hil run etb --flash IMAGE@0.1 --set secoc=on --can-fd 2 --transport socketcan: a UDS
+#       download inside a run whose control frames are authenticated (SecOC, 16-byte CAN FD)
+#   5c. hil ecu alone on vcan0 and hil flash (udsoncan over can-isotp on SocketCAN) into it:
+#       reported, not yet a pass/fail check (its first runs on vcan)
 #   6. the same lockstep run once per injection run of `tools/vcan_check.py plan` (from the
 #      DBC files, four runs): cangen/cansend put random, 29-bit, remote, wrong-length, error and
 #      bad-E2E frames on vcan0 while it goes
@@ -64,14 +67,19 @@ HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb+winch $sys_scenario --tran
   --channel vcansys --no-plot --out "$work/sys_unix" >"$work/sys_unix.out" 2>&1 \
   || { echo "vcan-vm: the unix etb+winch run failed"; tail -5 "$work/sys_unix.out"; exit 1; }
 
-# a flash inside a lockstep run (the bench's flash tool, UDS on ISO-TP): the unix reference
-flash_scenario="--profile step --duration 0.8 --seed 4 --flash $work/flash.img@0.1"
-# an image with a slower position loop (pos_bandwidth_hz 4, not 10): new PID gains
+# a flash inside a lockstep run (the bench's flash tool, UDS on ISO-TP) on a bus with SecOC:
+# the unix reference
+flash_scenario="--profile step --duration 0.8 --seed 4 --set secoc=on --can-fd 2 --flash $work/flash.img@0.1"
+# an image with a slower position loop (pos_bandwidth_hz 4, not 10): new PID gains; one with
+# SecOC on for that run (the image keeps the bus's setting), one without for hil flash
 sed 's/^pos_bandwidth_hz = .*/pos_bandwidth_hz = 4.0/' firmware/etb/default_calibration.toml \
-  >"$work/flash_cal.toml"
-"$py" -m hil.cli image build --target etb --cal "$work/flash_cal.toml" \
-  --version 1.3.0 --out "$work/flash.img" >"$work/flash_img.out" 2>&1 \
-  || { echo "vcan-vm: hil image build failed"; tail -5 "$work/flash_img.out"; exit 1; }
+  >"$work/flash_plain_cal.toml"
+sed 's/^secoc = .*/secoc = true/' "$work/flash_plain_cal.toml" >"$work/flash_cal.toml"
+for img in flash flash_plain; do
+  "$py" -m hil.cli image build --target etb --cal "$work/${img}_cal.toml" \
+    --version 1.3.0 --out "$work/$img.img" >"$work/${img}_img.out" 2>&1 \
+    || { echo "vcan-vm: hil image build failed"; tail -5 "$work/${img}_img.out"; exit 1; }
+done
 HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb $flash_scenario --transport unix \
   --channel vcanflash --no-plot --out "$work/flash_unix" >"$work/flash_unix.out" 2>&1 \
   || { echo "vcan-vm: the unix --flash run failed"; tail -5 "$work/flash_unix.out"; exit 1; }
@@ -158,6 +166,17 @@ stamp etb+winch-fd
 echo $? >"$work/flash.rc"
 stamp flash
 
+# hil flash, the workshop tool (udsoncan over can-isotp on SocketCAN), into an ECU alone
+"$py" -m hil.cli ecu --target etb --transport socketcan --channel vcan0 --nvm "$work/ecu_nvm" \
+  >"$work/ecu.out" 2>"$work/ecu.err" &
+ecu=$!
+for _ in $(seq 600); do grep -q "booted" "$work/ecu.out" && break; sleep 0.5; done
+timeout 300 "$py" -m hil.cli flash --target etb --image "$work/flash_plain.img" \
+  --transport socketcan --channel vcan0 >"$work/hilflash.out" 2>&1
+echo $? >"$work/hilflash.rc"
+kill -INT $ecu; wait $ecu
+stamp hil-flash
+
 # foreign frames: the injection scenario once clean, then once per injection run of the plan,
 # the injection started once the run is ticking (its quiet-bus check is behind it: the plant
 # prints its progress)
@@ -218,6 +237,10 @@ grep -vE "simulated," "$work/sys.out" | tail -n 4
 echo "--- hil run etb --flash IMAGE@0.1 --transport socketcan --channel vcan0 (in the VM)"
 grep -vE "simulated," "$work/flash.out" | tail -n 3
 [ "$(cat "$work/flash.rc" 2>/dev/null)" = 0 ] || fail=1
+echo "--- hil ecu + hil flash --transport socketcan --channel vcan0 (in the VM; reported only)"
+cat "$work/ecu.out" "$work/ecu.err" 2>/dev/null | tail -n 3
+tail -n 3 "$work/hilflash.out" 2>/dev/null
+echo "hil flash exit status $(cat "$work/hilflash.rc" 2>/dev/null || echo none)"
 echo "--- host: candump vs frames.log, the unix transport, decode, canplayer, flash, foreign frames"
 "$py" tools/vcan_check.py check "$work" || fail=1
 echo "--- cantools decode of the first candump frames"

@@ -52,6 +52,7 @@ from firmware.common.blocks.shaper import ShaperParams
 from firmware.common.blocks.svf import SvfParams
 from firmware.common.blocks.velocity import VelocityParams
 from firmware.common.qformat import q
+from firmware.common.secoc_cal import SECOC_PARAMS, SecOcCal, secoc_cal
 from firmware.etb.adapt import FrictionAdaptParams
 from firmware.etb.blocks import CurrentPiParams, DualSensorParams, SpringFfParams
 
@@ -246,6 +247,7 @@ _DECLARATIONS: tuple[Param, ...] = (
             "accepted frame (opendbc: 10), e.g. 10 ms for the 1 ms frames."),
     integer("init_valid_ms", "ms", 20, 1, 1000, SUPERVISION,
             "Time of valid inputs needed to leave INIT for RUN."),
+    *SECOC_PARAMS,
 )
 
 PARAMS = ParamSet(
@@ -337,6 +339,7 @@ class EtbCal:
     i_limit_q10: I16
     rx_timeout_periods: I32
     init_valid_ticks: I32
+    secoc: SecOcCal
 
 
 @dataclass(frozen=True)
@@ -499,6 +502,7 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> EtbCal:
         i_limit_q10=i_lim,
         rx_timeout_periods=int(v["rx_timeout_periods"]),
         init_valid_ticks=q(v["init_valid_ms"], 0),
+        secoc=secoc_cal(v),
     )
     try:
         check_record(cal, "EtbCal")

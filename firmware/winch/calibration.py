@@ -29,6 +29,7 @@ from canlayer.intwidth import I32, U32, RecordError, check_record
 from canlayer.params import CalibrationError, Param, ParamSet, enum, flag, integer, less_than, real
 from canlayer.timebase import TICK_HZ, TICK_S
 from firmware.common.qformat import q
+from firmware.common.secoc_cal import SECOC_PARAMS, SecOcCal, secoc_cal
 from firmware.winch.blocks import (
     DeadBandParams,
     DelayParams,
@@ -144,6 +145,7 @@ _DECLARATIONS: tuple[Param, ...] = (
             "accepted frame (as the throttle's)."),
     integer("init_valid_ms", "ms", 20, 1, 1000, SUPERVISION,
             "Time of valid inputs needed to leave INIT for RUN."),
+    *SECOC_PARAMS,
 )
 
 PARAMS = ParamSet(
@@ -188,6 +190,7 @@ class WinchCal:
     overload_n: I32
     rx_timeout_periods: I32
     init_valid_ticks: I32
+    secoc: SecOcCal
 
 
 def measured_speed_rps(u_v: float, v: Mapping[str, float | int]) -> float:
@@ -257,6 +260,7 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal
         overload_n=q(v["overload_n"], 0),
         rx_timeout_periods=int(v["rx_timeout_periods"]),
         init_valid_ticks=int(v["init_valid_ms"]),
+        secoc=secoc_cal(v),
     )
     try:
         check_record(cal, "WinchCal")

@@ -46,6 +46,9 @@ from clihelp import assert_clean_exit, env, error_lines, start_hil, wait_running
 from hilrun import run_scenario
 
 from canlayer.dbc import SyncTick
+from canlayer.e2e import protect
+from canlayer.image import DEV_KEY_PATH, load_key
+from canlayer.secoc import SECURED_LENGTH, MacKey, SecOcLayout, frame_fv, secure
 from canlayer.transport.unixcan import UnixCanBus
 from firmware.etb import ECU
 from firmware.node import make_ecu
@@ -57,6 +60,7 @@ SYNC = SPEC["BENCH_SYNC"]
 SYNC_TICK = SyncTick(SYNC)
 SENSORS, DEMAND, AUX = SPEC["ETB_SENSORS"], SPEC["THROTTLE_DEMAND"], SPEC["PLANT_AUX"]
 ACT, STATUS = SPEC["ETB_ACTUATION"], SPEC["ETB_STATUS"]
+SYNC_LENGTHS = (SYNC.length, SECURED_LENGTH)  # the plain sync and the secured one (SecOC)
 # every COM message of the run's bus: ECU, plant and bench frames (not the UDS channel: its
 # request ids are the tester's, and test_uds_fuzz.py fuzzes them)
 ALL = [m for m in SPEC if m.diag_role is None]
@@ -134,7 +138,7 @@ class Intruder:
         if msg is not None and not msg.is_extended_id and not msg.is_remote_frame:
             data = bytes(msg.data)
             self.history[msg.arbitration_id].append(data)
-            if msg.arbitration_id == SYNC.frame_id and len(data) == SYNC.length:
+            if msg.arbitration_id == SYNC.frame_id and len(data) in SYNC_LENGTHS:
                 self.tick = SYNC_TICK.named(data)
         return msg
 
@@ -160,7 +164,8 @@ class Intruder:
              remote: bool = False, dlc: int | None = None) -> None:
         msg = can.Message(arbitration_id=frame_id, data=b"" if remote else data,
                           is_extended_id=extended, is_remote_frame=remote,
-                          dlc=len(data) if dlc is None else dlc, check=False)
+                          dlc=len(data) if dlc is None else dlc, is_fd=len(data) > 8,
+                          check=False)
         self.bus.send(msg, timeout=10.0)
         self.sent.append(msg)
 
@@ -172,11 +177,11 @@ class Intruder:
         self.bus.shutdown()
 
 
-def run_attacked(tmp_path: Path, name: str,
-                 attack: Callable[[Intruder], None]) -> tuple[Result, Intruder]:
+def run_attacked(tmp_path: Path, name: str, attack: Callable[[Intruder], None],
+                 extra: tuple[str, ...] = ()) -> tuple[Result, Intruder]:
     out = tmp_path / "o"
     channel = f"hostile-{name}"
-    p = start_hil("run", "etb", *SCENARIO, "--transport", "unix", "--channel", channel,
+    p = start_hil("run", "etb", *SCENARIO, *extra, "--transport", "unix", "--channel", channel,
                   "--no-plot", "--out", str(out), env=env(tmp_path))
     try:
         kids = wait_running(p, out / "frames.log")  # started: the start check is behind us
@@ -664,3 +669,111 @@ def test_the_intruder_sees_what_a_member_sees() -> None:
     for k in (0, 1, 255, 256, 1999, 65535):
         data = SYNC.encode(SYNC_TICK.values(k), k & 0xFF)
         assert SYNC_TICK.named(bytes(data)) == k
+
+
+# ------------------------------------------------------------------------------ SecOC
+SECOC = ("--set", "secoc=on", "--can-fd", "2")
+# the secured bus as the run has it (the development key, key id 0): the intruder knows every
+# layout, counter and freshness value on it, not the key
+SEC_SPEC = SPEC.secured(load_key(DEV_KEY_PATH), 0)
+WRONG_KEY = MacKey(bytes(range(16)))
+
+
+@pytest.fixture(scope="module")
+def clean_secoc(tmp_path_factory: pytest.TempPathFactory) -> Result:
+    """The scenario with authenticated frames, without a third member."""
+    tmp = tmp_path_factory.mktemp("clean-secoc")
+    out = tmp / "o"
+    p = start_hil("run", "etb", *SCENARIO, *SECOC, "--transport", "unix", "--channel",
+                  "hostile-clean-secoc", "--no-plot", "--out", str(out), env=env(tmp))
+    _, err = p.communicate(timeout=180)
+    assert p.returncode == 0, err
+    r = _load(out, p.returncode, err)
+    m = r.metrics
+    assert m["secoc"] and m["final_state"] == "RUN" and m["frames_rejected"] == 0
+    assert all(len(body.split("##")[1]) == 1 + 2 * 16 for _, body, _ in r.log)  # 16-byte FD
+    return r
+
+
+def test_secoc_changes_no_control_value(clean: Result, clean_secoc: Result) -> None:
+    """Authentication costs bytes on the bus, nothing in the loop: the trace is the plain
+    run's, column for column."""
+    assert trace_equal(clean_secoc, clean), first_difference(clean_secoc, clean)
+
+
+def forged_secured(m, data: bytes, **changes: int) -> bytes:  # type: ignore[no-untyped-def]
+    """What a member without the key sends best: the frame after ``data`` (a genuine one it
+    saw), its values changed, the next E2E counter and the next freshness value, a MAC under
+    another key."""
+    values = list(m.layout.unpack(data[:m.layout.length]))
+    for name, v in changes.items():
+        values[m.layout.index(name)] = v
+    fv = frame_fv(data) + 1  # the next freshness value
+    authentic = m.layout.pack([0 if i in (m.crc_index, m.counter_index) else v
+                               for i, v in enumerate(values)])
+    protect(authentic, (data[2] + 1) & 0xFF, m.e2e)
+    forged = SecOcLayout(m.secoc.data_id, m.secoc.auth_length, WRONG_KEY)
+    return bytes(secure(authentic, fv, forged))
+
+
+def test_with_secoc_crafted_frames_with_valid_crc_and_next_counter_are_all_rejected(
+        tmp_path: Path, clean_secoc: Result) -> None:
+    """The masquerades of the E2E test above, on a secured bus: a member that knows the DBC,
+    the data ids and every counter and freshness value, but not the key, forges the next frame
+    (valid CRC, next alive counter, next freshness value) of every authenticated message, once
+    per five of its cycles, the three of the masquerade test (sensor, state, sync) among them.
+    Every one is refused by its MAC and counted; the run is the clean secured run, exit 0, no
+    second sender."""
+    def attack(intr: Intruder) -> None:
+        for k in intr.syncs(*WINDOW):
+            for i, m in enumerate(SEC_SPEC):
+                last = intr.history[m.frame_id]
+                if m.secoc is None or not last or (k + i) % (5 * m.cycle_ticks):
+                    continue
+                if m is SEC_SPEC["BENCH_SYNC"]:
+                    # the next tick's sync, named right, so only its MAC can refuse it
+                    v = SYNC_TICK.values(intr.tick + 1)
+                    intr.send(m.frame_id, forged_secured(m, last[-1], SyncTickHigh=v[
+                        m.layout.index("SyncTickHigh")]))
+                elif m.name == "ETB_SENSORS":
+                    intr.send(m.frame_id, forged_secured(m, last[-1], Tps1Raw=4000))
+                elif m.name == "ETB_STATUS":
+                    intr.send(m.frame_id, forged_secured(m, last[-1], EcuState=5))
+                else:
+                    intr.send(m.frame_id, forged_secured(m, last[-1]))
+
+    r, intr = run_attacked(tmp_path, "secoc-forged", attack, SECOC)
+    per_id = Counter(msg.arbitration_id for msg in intr.sent)
+    assert set(per_id) == {m.frame_id for m in SEC_SPEC if m.secoc is not None}
+    assert min(per_id.values()) >= 2
+    m = r.metrics
+    n_sync = per_id[SYNC.frame_id]
+    assert m["sync_rejected"] == m["sync_rejected_by_kind"]["mac"] + m[
+        "sync_rejected_by_kind"]["stale"] == n_sync
+    assert m["frames_rejected"] == m["frames_rejected_mac"]  # no E2E check saw a forgery
+    assert 5 not in r.trace["ecu_state"]
+    assert_unchanged(r, clean_secoc, intr)
+
+
+def test_with_secoc_replayed_frames_are_all_rejected(tmp_path: Path,
+                                                      clean_secoc: Result) -> None:
+    """The replay attack above on a secured bus: old frames (valid CRC and MAC for their own
+    freshness value), the last one included, one of each id per five of its cycles. The
+    freshness value a receiver rebuilds is always past the last accepted one, so no replay is
+    accepted (the E2E-only bus lets about 1 in 256 through); the run is the clean one."""
+    rng = random.Random(65)
+
+    def attack(intr: Intruder) -> None:
+        for k in intr.syncs(*WINDOW):
+            for i, m in enumerate(SEC_SPEC):
+                old = intr.history[m.frame_id]
+                if m.secoc is not None and (k + i) % (5 * m.cycle_ticks) == 0 and old:
+                    intr.send(m.frame_id, old[-1] if k % 2 else rng.choice(old))
+
+    r, intr = run_attacked(tmp_path, "secoc-replay", attack, SECOC)
+    m = r.metrics
+    per_id = Counter(msg.arbitration_id for msg in intr.sent)
+    assert len(per_id) == len([x for x in SEC_SPEC if x.secoc is not None])
+    assert m["frames_rejected"] == m["frames_rejected_mac"] > 0
+    assert m["rx_conflicts_ecu"] == m["rx_conflicts_plant"] == m["rx_resyncs_ecu"] == 0
+    assert_unchanged(r, clean_secoc, intr)

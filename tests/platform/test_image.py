@@ -74,8 +74,8 @@ def test_the_header_layout_is_pinned() -> None:
     assert crc32(b"123456789") == 0xCBF43926  # the IEEE 802.3 CRC-32's check value
 
 
-@pytest.mark.parametrize("target,count,payload,size", [("etb", 54, 363, 427),
-                                                       ("winch", 32, 190, 254)])
+@pytest.mark.parametrize("target,count,payload,size", [("etb", 56, 368, 432),
+                                                       ("winch", 34, 195, 259)])
 def test_the_targets_payload_and_image_sizes_are_pinned(target, count, payload, size) -> None:
     lay = layout(PARAMS[target])
     assert (len(lay.entries), lay.payload_size, lay.image_size) == (count, payload, size)
@@ -319,7 +319,7 @@ def test_every_truncation_and_an_extra_byte_are_refused() -> None:
     blob = _image()
     for n in range(len(blob)):
         _refused(blob[:n], "image too short" if n < HEADER_SIZE else "length mismatch")
-    assert "the image has 428" in _refused(blob + b"\0", "length mismatch")
+    assert "the image has 433" in _refused(blob + b"\0", "length mismatch")
     _refused(b"", "image too short: 0 bytes, the header alone is 32")
     _refused(bytes(MAX_IMAGE_SIZE + 1), "image too large")
 
@@ -328,7 +328,7 @@ def test_an_etb_image_parsed_as_winch_is_refused() -> None:
     blob = _image("etb")
     _refused(blob, "wrong target: the image is for etb, expected winch", "winch", target="winch")
     text = _refused(blob, "wrong parameter layout", "winch")
-    assert "54 parameters, 363 bytes" in text and "32 parameters, 190 bytes" in text
+    assert "56 parameters, 368 bytes" in text and "34 parameters, 195 bytes" in text
     img = parse_image(blob, PARAMS["winch"], KEY, strict=False, target="winch")
     assert not img.layout_ok and img.values is None and img.crc_ok and img.tag_ok
     assert len(img.errors) == 2
@@ -439,13 +439,13 @@ def test_hil_image_build_then_show(tmp_path) -> None:
     r = hil("image", "build", "--target", "etb", "--cal", str(cal), "--version", "1.2.3",
             "--out", str(out))
     assert r.returncode == 0, r.stderr
-    assert r.stdout.startswith(f"wrote {out}: etb calibration image, version 1.2.3, 427 bytes")
+    assert r.stdout.startswith(f"wrote {out}: etb calibration image, version 1.2.3, 432 bytes")
     values = {**PARAMS["etb"].resolve(read_calibration(cal, PARAMS["etb"]))}
     assert parse_image(out.read_bytes(), PARAMS["etb"], load_key(DEV_KEY)).values == values
 
     r = hil("image", "show", str(out))
     assert r.returncode == 0 and r.stderr == "", r.stderr
-    for needle in ("etb calibration image, version 1.2.3, 427 bytes", "payload CRC ",
+    for needle in ("etb calibration image, version 1.2.3, 432 bytes", "payload CRC ",
                    "tag              HMAC-SHA256: ok", "friction_mode", "coulomb",
                    "adapt_p_min", "2.5e-09", "pos_bandwidth_hz", "12.5  Hz"):
         assert needle in r.stdout, needle
@@ -478,7 +478,7 @@ def test_hil_image_build_winch_configuration_with_a_key(tmp_path) -> None:
     assert r.returncode == 0, r.stderr
     img = parse_image(out.read_bytes(), PARAMS["winch"], bytes([0x22] * 32),
                       target="winch", kind="configuration")
-    assert img.values == PARAMS["winch"].defaults() and len(out.read_bytes()) == 254
+    assert img.values == PARAMS["winch"].defaults() and len(out.read_bytes()) == 259
 
 
 BUILD = ("image", "build", "--target", "etb", "--cal",
@@ -522,5 +522,5 @@ def test_a_truncated_image_file_is_bad_input(tmp_path) -> None:
     f.write_bytes(_image()[:-1])
     r = hil("image", "show", str(f), "--key", str(DEV_KEY))
     assert r.returncode == 2 and error_lines(r.stderr) == [
-        f"error: {f}: length mismatch: the header says 32 + 363 + 32 = 427 bytes, the image "
-        "has 426"]
+        f"error: {f}: length mismatch: the header says 32 + 368 + 32 = 432 bytes, the image "
+        "has 431"]

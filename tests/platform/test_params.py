@@ -46,7 +46,7 @@ from firmware.etb.blocks import CurrentPiParams, DualSensorParams, SpringFfParam
 from firmware.etb.calibration import PARAMS, build_calibration, resolve
 
 ETB_GROUPS = ("plant model", "position loop", "shaper", "feed-forward", "friction", "adaptation",
-              "current loop", "sensors", "supervision")
+              "current loop", "sensors", "supervision", "bus security")
 
 
 def refusal(fn, *args) -> str:
@@ -317,7 +317,7 @@ ETB_KINDS = {
     "pos_i_enable": "bool", "shaper_enable": "bool", "ff_dynamic_enable": "bool",
     "friction_mode": "enum", "adapt_enable": "bool", "adapt_model": "enum", "adapt_init": "enum",
     "tps_range_lo": "int", "tps_range_hi": "int", "tps_plaus_ms": "int",
-    "init_valid_ms": "int", "rx_timeout_periods": "int",
+    "init_valid_ms": "int", "rx_timeout_periods": "int", "secoc": "bool", "secoc_key_id": "int",
 }
 
 

@@ -55,12 +55,14 @@ STATIC_MODULES = (
     CAN_DIR / "e2e.py",
     CAN_DIR / "com.py",
     CAN_DIR / "codec.py",
+    CAN_DIR / "secoc.py",  # authenticated frames (SecOC), both ways
 )
 BANNED_MODULES = frozenset(
     {"math", "cmath", "numpy", "np", "time", "random", "datetime", "decimal", "fractions",
      "statistics"}
 )
 BANNED_NAMES = frozenset({"float", "round", "complex"})
+HSM_CALLS = frozenset({"HASH.copy", "HASH.update", "HASH.digest"})
 # dataclass-generated ``__init__`` (DtcRecord built when a DTC latches) has no source file
 DATACLASS_INIT = ("<string>", "__create_fn__.<locals>.__init__")
 
@@ -169,14 +171,16 @@ class Trace:
     def __init__(self) -> None:
         self.code: set[tuple[str, str]] = set()  # (filename, qualname)
         self.c_calls: set[tuple[str | None, str]] = set()
+        self.c_callers: set[tuple[str, str]] = set()  # (C function, the Python caller)
 
     def hook(self, frame: FrameType, event: str, arg: object) -> None:
         if event == "call":
             c = frame.f_code
             self.code.add((c.co_filename, c.co_qualname))
         elif event == "c_call":
-            self.c_calls.add((getattr(arg, "__module__", None),
-                              getattr(arg, "__qualname__", repr(arg))))
+            name = getattr(arg, "__qualname__", repr(arg))
+            self.c_calls.add((getattr(arg, "__module__", None), name))
+            self.c_callers.add((name, frame.f_code.co_qualname))
 
     def files(self) -> set[str]:
         return {f for f, q in self.code if (f, q) != DATACLASS_INIT}
@@ -225,10 +229,11 @@ def assert_integer_state(node: EcuNode) -> None:
             assert not isinstance(v, float | complex), f"{type(h).__name__}.{k} = {v!r}"
 
 
-@pytest.fixture(scope="module")
-def run() -> tuple[Trace, Trace, Trace, EcuNode, list[int]]:
-    """INIT/RUN ticks 0..249 (demand steps 20 % -> 60 % -> 35 %), sensors stop at 250."""
-    bench = EcuBench()
+@pytest.fixture(scope="module", params=[False, True], ids=["e2e", "secoc"])
+def run(request: pytest.FixtureRequest) -> tuple[Trace, Trace, Trace, EcuNode, list[int]]:
+    """INIT/RUN ticks 0..249 (demand steps 20 % -> 60 % -> 35 %), sensors stop at 250; on the
+    plain bus and on the secured one (SecOC)."""
+    bench = EcuBench(secoc=request.param)
     node = bench.node
     plant = EtbPlant(seed=3)
     traces = {STATE_INIT: Trace(), STATE_RUN: Trace(), STATE_LIMP: Trace()}
@@ -277,6 +282,9 @@ def test_run_covers_init_run_and_limp(run: tuple[Trace, Trace, Trace, EcuNode, l
     limp_path = {"EcuApp._enter_limp", "EtbApp._outputs_off", "DtcMemory.set", "e2e_reset"}
     assert limp_path <= run_tr.names() | limp.names()
     assert "EtbApp._outputs_off" in limp.names()
+    if node.spec.secoc_key_id is not None:  # the secured bus: every frame through SecOC
+        secoc = {"secoc_verify", "frame_fv", "secure", "SecOcTx.next_fv", "MacKey.mac"}
+        assert secoc <= run_tr.names(), secoc - run_tr.names()
 
 
 def test_tick_reaches_only_firmware_files(
@@ -305,7 +313,14 @@ def test_tick_calls_no_float_c_functions(
 ) -> None:
     calls = set().union(*(t.c_calls for t in run[:3]))
     calls.discard(("sys", "setprofile"))
-    for module, name in sorted(calls, key=str):
+    # The HSM (canlayer.secoc.MacKey): SHA-256 in C, the MAC a real ECU's crypto hardware
+    # computes; reached from MacKey.mac only, and only on the secured bus.
+    hsm = {c for c in calls if c[1] in HSM_CALLS}
+    secured = run[3].spec.secoc_key_id is not None
+    assert hsm == ({(None, n) for n in HSM_CALLS} if secured else set())
+    callers = {caller for t in run[:3] for name, caller in t.c_callers if name in HSM_CALLS}
+    assert callers <= {"MacKey.mac"}, callers
+    for module, name in sorted(calls - hsm, key=str):
         assert module in (None, "builtins"), f"C call into {module}.{name}"
         assert name not in BANNED_NAMES | {"pow", "divmod", "__truediv__", "fromhex"}, name
 

@@ -1,9 +1,11 @@
-"""What the UDS server costs the ECU's tick in the default session: ``EcuNode.tick()`` timed
-on the frame bench (``tests/ecubench.py``), the throttle in RUN, three ways: an ECU without a
-UDS channel, one with a silent channel, and one a tester fuzzes with a request every few ticks
-(``tests/platform/test_uds_fuzz.py``'s generator). Prints median, p99 and max per case.
+"""What the UDS server and SecOC cost the ECU's tick: ``EcuNode.tick()`` timed on the frame
+bench (``tests/ecubench.py``), the throttle in RUN, four ways: an ECU without a UDS channel, one
+with a silent channel, one a tester fuzzes with a request every few ticks
+(``tests/platform/test_uds_fuzz.py``'s generator) in the default session, and one on the secured
+bus (SecOC: every received frame verified, every sent one secured; no UDS channel). Prints
+median, p99 and max per case.
 
-    python tools/uds_tick_cost.py [--ticks N]
+    python tools/tick_cost.py [--ticks N]
 
 A measurement, not a test: run it on a quiet machine, compare the cases of one run.
 """
@@ -63,15 +65,17 @@ def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ticks", type=int, default=20_000)
     args = ap.parse_args(argv)
-    tmp = Path(tempfile.mkdtemp(prefix="uds-tick-cost-"))
+    tmp = Path(tempfile.mkdtemp(prefix="tick-cost-"))
     spec = EcuBench().spec
+    secured = EcuBench(secoc=True).spec
     cases = {
-        "no UDS channel (key None)": (make_ecu(ECU, spec), False),
-        "UDS channel, silent": (ecu_with_nvm(tmp / "silent"), False),
-        "UDS channel, fuzzed": (ecu_with_nvm(tmp / "fuzzed"), True),
+        "no UDS channel (key None)": (make_ecu(ECU, spec), False, False),
+        "UDS channel, silent": (ecu_with_nvm(tmp / "silent"), False, False),
+        "UDS channel, fuzzed": (ecu_with_nvm(tmp / "fuzzed"), True, False),
+        "SecOC, no UDS channel": (make_ecu(ECU, secured, {"secoc": 1}), False, True),
     }
-    for name, (node, fuzz) in cases.items():
-        bench = EcuBench(node=node)
+    for name, (node, fuzz, secoc) in cases.items():
+        bench = EcuBench(node=node, secoc=secoc)
         tester = UdsTester(node, step=lambda b=bench: b.step(30.0)) if fuzz else None
         us = sorted(_measure(bench, args.ticks, tester, 1))
         p99 = us[int(0.99 * (len(us) - 1))]
