@@ -3,20 +3,23 @@
 Receive (:class:`ComRx`), as an ECU's CAN controller and COM stack do it:
 
 1. ``push`` is the receive interrupt: the acceptance filter drops what the controller would
-   (ids not in the RX set, 29-bit ids, remote and error frames, a length other than the DBC's),
-   counting each kind; the rest is queued in a bounded FIFO (the oldest frame is dropped and an
-   overrun counted when it is full).
+   (ids not in the RX set, 29-bit ids, remote and error frames, a length other than the DBC's,
+   or the secured frame's on a SecOC bus), counting each kind; the rest is queued in a bounded
+   FIFO (the oldest frame is dropped and an overrun counted when it is full).
 2. ``process(tick)`` runs at the start of the base task: every queued frame, in arrival order, is
-   E2E-checked (``canlayer.e2e``) and only then unpacked into its message's ``values``; a
-   rejected frame never reaches the application. ``receive`` does the same for one frame at once
-   (the plant side, which must know at once whether the lockstep actuation arrived).
+   checked and only then unpacked into its message's ``values``; a rejected frame never reaches
+   the application. An authenticated message's frame (SecOC, ``canlayer.secoc``) is verified
+   first (freshness value and MAC): a refused one counts as a lost frame for E2E
+   (``e2e_lost``, as a bad CRC does) and fills the error bucket (4.); the E2E check
+   (``canlayer.e2e``) then runs on the authentic PDU. ``receive`` does the same for one frame
+   at once (the plant side, which must know at once whether the lockstep actuation arrived).
 3. ``supervise(tick)``: a cyclic message whose last accepted frame is ``timeout_ticks`` or more
    old is timed out (its values are stale); its E2E state is reset so that the sender can resume
    with any counter.
 4. The error bucket of each protected message (the leaky-bucket idea of opendbc/panda's
    counter checks, in the role of the AUTOSAR E2E state machine ``E2E_SM``): every frame that
-   the E2E check rejects adds ``E2E_ERR_INC`` to ``err_bucket``, every accepted frame takes
-   ``E2E_ERR_DEC`` off (floor 0, ceiling ``E2E_ERR_LIMIT``). When the bucket reaches
+   the E2E (or SecOC) check rejects adds ``E2E_ERR_INC`` to ``err_bucket``, every accepted
+   frame takes ``E2E_ERR_DEC`` off (floor 0, ceiling ``E2E_ERR_LIMIT``). When the bucket reaches
    ``E2E_ERR_LIMIT`` the message is ``invalid`` (a flag the application reads, like
    ``timed_out``; counted in ``invalidations``) until the bucket has drained back to 0. A
    single rejection says little (a bit error, one lost frame); a stream that keeps being
@@ -43,7 +46,8 @@ Transmit (:class:`ComTx`): the messages a node sends, in tick order (DBC order, 
 last), each due when ``tick % cycle_ticks == 0``. A message's values come from its *binding*, a
 callable returning the raw values in signal order; :class:`AttrBinding` reads named variables
 of an object and saturates each to the signal's DBC ``[min|max]`` (this is where the firmware's
-signal map is used). The E2E fields are then filled by ``protect``.
+signal map is used). The E2E fields are then filled by ``protect``, and an authenticated
+message is secured (``canlayer.secoc.secure``: its next freshness value and the MAC).
 
 Integer-only: this module runs inside the ECU tick.
 """

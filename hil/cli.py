@@ -202,12 +202,16 @@ def _cmd_run_system(args: argparse.Namespace) -> int:
 def _add_identify(sub: argparse._SubParsersAction) -> None:
     from canlayer.transport import TRANSPORTS
     from hil.etb.identify import CHOICES
+    from hil.winch.identify import CHOICES as WINCH_CHOICES
 
-    p = sub.add_parser("identify", help="identify the throttle body: closed-loop experiments "
-                                        "through the HIL, fits, a calibration file")
-    p.add_argument("experiment", choices=CHOICES,
-                   help="spring (quasi-static ramp), stribeck (friction against speed), frf "
-                        "(closed-loop multisine, G_th), all (the three, one calibration)")
+    p = sub.add_parser("identify", help="identify the throttle body or the winch's prediction "
+                                        "model: experiments through the HIL, fits, a "
+                                        "calibration file")
+    p.add_argument("experiment", choices=CHOICES + WINCH_CHOICES,
+                   help="the throttle: spring (quasi-static ramp), stribeck (friction against "
+                        "speed), frf (closed-loop multisine, G_th), all (the three, one "
+                        "calibration); winch: the MPC's prediction model (gain and time "
+                        "constant from corrected voltage to speed)")
     p.add_argument("--out", default="out/identify",
                    help="output directory: identified.json, calibration.toml, identify.png, "
                         "runs/ (default out/identify)")
@@ -543,7 +547,7 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
     if args.cmd == "characterize":
         return _cmd_characterize(args, targets[args.target])
     if args.cmd == "identify":
-        return _cmd_identify(args, targets["etb"])
+        return _cmd_identify(args, targets["winch" if args.experiment == "winch" else "etb"])
     if args.cmd == "image":
         from hil.image import cmd_build, cmd_show
 
@@ -691,6 +695,7 @@ def _cmd_identify(args: argparse.Namespace, target) -> int:  # type: ignore[no-u
     from hil.config import RunError, parse_sets
     from hil.etb.identify import run_identify
     from hil.identify import IdentifyConfig
+    from hil.winch.identify import run_identify as run_identify_winch
 
     cal = {}
     if args.cal is not None:
@@ -727,7 +732,8 @@ def _cmd_identify(args: argparse.Namespace, target) -> int:  # type: ignore[no-u
     def progress(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
-    r = run_identify(args.experiment, icfg, progress)
+    r = (run_identify_winch if target.name == "winch" else run_identify)(args.experiment, icfg,
+                                                                          progress)
     width = max(len(k) for k in r["identified"])
     print(f"{'value':{width}s} {'identified':>12s} {'true':>12s} {'error %':>8s}")
     for key, e in r["identified"].items():
@@ -736,8 +742,9 @@ def _cmd_identify(args: argparse.Namespace, target) -> int:  # type: ignore[no-u
         note = ("  (not resolvable: <= {:.3g})".format(e["upper_bound"])
                 if e.get("resolvable") is False else "")
         print(f"{key:{width}s} {e['value']:12.5g} {true:>12s} {err:>8s}{note}")
-    print(f"results in {out}/ (identified.json, calibration.toml, identify.png, runs/); "
-          f"hil run etb --cal {out}/calibration.toml runs with it")
+    png = "identify.png, " if target.name == "etb" else ""
+    print(f"results in {out}/ (identified.json, calibration.toml, {png}runs/); "
+          f"hil run {target.name} --cal {out}/calibration.toml runs with it")
     return 0
 
 

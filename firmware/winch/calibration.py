@@ -16,7 +16,8 @@ Sources (seed: proportional-valve-winch-heave-mpc.txt; REFERENCE section 3):
   "1 3 [min]" and "1 4 [min]"), the dither frequency (printed " Hz"), each with its reason.
 * [MEASURED] ``hil characterize winch gain|deadband`` measures the valve on the emulated plant
   and writes the dead band and gain curve into a calibration file (these defaults are the
-  paper's numbers, which the emulated valve reproduces).
+  paper's numbers, which the emulated valve reproduces); ``hil identify winch`` measures the
+  prediction model (gain and time constant from corrected voltage to speed) the same way.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ VALVE = "valve"
 LINEARIZE = "linearization"
 DITHER = "dither"
 TEST = "actuator test"
+MODEL = "prediction model"
 SUPERVISION = "supervision"
 
 CONTROL_MODES = ("heave", "ramp_test")
@@ -126,6 +128,14 @@ _DECLARATIONS: tuple[Param, ...] = (
     real("ramp_period_s", "s", 40.0, 0.1, 3600.0, TEST,
          "ramp_test: period of the triangle (0 -> +A -> -A -> 0); quasi-static when the "
          "quarter period is many speed time constants (1/24 s)."),
+    # ---------------------------------------------------------------- prediction model
+    real("model_gain_rps_per_v", "rps/V", 1.8, 0.1, 20.0, MODEL,
+         "Prediction model of the linearized winch, for the MPC (issue 11; the firmware "
+         "does not read it yet): motor speed per volt of linear-model (corrected) voltage in "
+         "steady state [PAPER: 1.8 rps/V; MEASURED by hil identify winch]."),
+    real("model_tau_s", "s", 1.0 / 24.0, 0.002, 1.0, MODEL,
+         "Its time constant: the speed follows the voltage as a first-order lag "
+         "[PAPER: a corner near 24 rad/s, 1/24 s; MEASURED by hil identify winch]."),
     # ---------------------------------------------------------------- supervision
     integer("encoder_cpr", "count/rev", 4096, 16, 1 << 20, SUPERVISION,
             "Encoder counts per motor revolution (the plant's encoder_cpr)."),
