@@ -16,6 +16,7 @@ from pathlib import Path
 
 import can
 import cantools
+import numpy as np
 import pytest
 from clihelp import hil
 from ecubench import EcuBench, etb_spec
@@ -250,3 +251,27 @@ def test_hil_busload_with_secoc() -> None:
 def test_a_frame_of_can_fd_length_goes_out_as_fd() -> None:
     msg = EcuBench(secoc=True).bus.frame("ETB_SENSORS", Tps1Raw=1)
     assert isinstance(msg, can.Message) and msg.is_fd and len(msg.data) == 16
+
+
+@pytest.mark.parametrize("target", ["etb", "winch"])
+def test_a_secured_run_has_the_plain_run_s_trace(tmp_path: Path, target: str) -> None:
+    """Both targets on the secured bus: the same control, bit for bit, as on the plain CAN FD
+    bus (only the frames grow), no frame refused, and frames.log holds 16-byte FD frames."""
+    from hilrun import run_scenario
+
+    runs = {}
+    for secoc in (False, True):
+        out = tmp_path / f"{target}-{int(secoc)}"
+        m, _ = run_scenario(out, target=target, duration_s=0.5, seed=2,
+                            fd_data_bitrate=2_000_000, sets={"secoc": int(secoc)})
+        assert m["secoc"] == secoc and m["frames_rejected"] == 0
+        assert m["frames_rejected_by_plant_all"] == 0 and m["final_state"] == "RUN"
+        with np.load(out / "trace.npz") as z:
+            runs[secoc] = (m, {k: z[k] for k in z.files}, out)
+    (_, plain, _), (m, secured, out) = runs[False], runs[True]
+    assert plain.keys() == secured.keys() and len(plain["t_ms"]) == 500
+    assert all(np.array_equal(plain[k], secured[k]) for k in plain)
+    bodies = [line.split()[2] for line in (out / "frames.log").read_text().splitlines()]
+    com = [b for b in bodies if b.split("#")[0] not in ("7E0", "7E1", "7E8", "7E9", "7DF")]
+    assert com and all(len(b.split("##")[1]) == 1 + 2 * 16 for b in com)
+    assert m["bus_load_pct"] > runs[False][0]["bus_load_pct"]
