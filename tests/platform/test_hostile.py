@@ -153,7 +153,12 @@ class Intruder:
             if self.tick >= start:
                 yield self.tick
 
-    def wait_for(self, frame_id: int) -> bytes | None:
+    def wait_for(self, frame_id: int, fresh: bool = False) -> bytes | None:
+        """The next frame of ``frame_id`` (``fresh``: after what is already queued, so that a
+        forgery is built on the frame the bus is at, not on a backlog)."""
+        if fresh:
+            while self.step(0.0) is not None:
+                pass
         while self.running():
             msg = self.step()
             if msg is not None and msg.arbitration_id == frame_id and not msg.is_extended_id:
@@ -589,16 +594,16 @@ def test_masquerades_that_pass_e2e_are_reported_and_fail_the_run(tmp_path: Path,
         nonlocal k_sensors
         k = next(intr.syncs(*WINDOW), -1)
         assert k >= 0
-        data = intr.wait_for(SENSORS.frame_id)
+        data = intr.wait_for(SENSORS.frame_id, fresh=True)
         assert data is not None
         intr.send(SENSORS.frame_id, forge(SENSORS, data, Tps1Raw=4000))
         k_sensors = intr.tick
         next(intr.syncs(k + 300, WINDOW[1]), None)
-        data = intr.wait_for(STATUS.frame_id)
+        data = intr.wait_for(STATUS.frame_id, fresh=True)
         assert data is not None
         intr.send(STATUS.frame_id, forge(STATUS, data, EcuState=forged_state))
         next(intr.syncs(k + 600, WINDOW[1]), None)
-        intr.wait_for(ACT.frame_id)  # the ECU has run the tick: forge the next sync
+        intr.wait_for(ACT.frame_id, fresh=True)  # the ECU has run the tick: forge the next sync
         t = intr.tick + 1
         intr.send(SYNC.frame_id, bytes(SYNC.encode(SYNC_TICK.values(t), t & 0xFF)))
 
