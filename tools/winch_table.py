@@ -1,11 +1,12 @@
-"""The winch PID's tracking results beside the paper's (issue 9's "Done means"), as Markdown.
+"""The winch's tracking results, PID and MPC, beside the paper's (issues 9 and 11), as Markdown.
 
 Each row is a real HIL run (``hil.runner.run``: ECU and plant on the bus, lockstep, the given
 transport) of 80 s, the paper's record length; the metric is the paper's, the standard
 deviation of the tracking error after the initial transient (``track_err_std_cm``, from 10 s,
 ``hil.winch.metrics``). Rows: the paper's PID with every correction (dither, dead-band and
-gain correction), then with the dither off, the gain correction off, and both corrections off
-(the valve as it is), on the test case and the benchmark-like record (``hil.winch.profiles``).
+gain correction), the MPC with the same corrections, then the PID with the dither off, the
+gain correction off, and both corrections off (the valve as it is), on the test case and the
+benchmark-like record (``hil.winch.profiles``).
 
     python tools/winch_table.py [--transport virtual|unix] [--out out/winch_table]
 """
@@ -26,6 +27,7 @@ DURATION_S = 80.0
 PROFILES = ("testcase", "benchmark")
 VARIANTS = (
     ("PID, dither + dead-band + gain correction", {}),
+    ("MPC (winch_controller=mpc), the same corrections", {"winch_controller": "mpc"}),
     ("dither off", {"dither_enable": "0"}),
     ("gain correction off", {"gain_correction_enable": "0"}),
     ("dead-band and gain correction off (linearize_enable=0)", {"linearize_enable": "0"}),

@@ -9,9 +9,11 @@ Base task (1 ms), in this order:
    sample into the set-point delay line; the set point for this tick.
 3. State machine INIT -> RUN -> LIMP (``firmware.common.ecu_app``; LIMP latches until reset:
    the valve at its neutral, inside the dead band, no dither: the motor stops).
-4. In RUN: the paper's PID (eq. 2) on the delayed heave (or the actuator test's ramp), the
-   nonlinear-gain correction, the dead-band correction, the dither, the output limits; the
-   control deviation monitor.
+4. In RUN: the paper's PID (eq. 2) on the delayed heave, or the MPC (``winch_controller=mpc``:
+   every 10th tick a fast-gradient solve, ``firmware.common.blocks.fgm``, on the calibration's
+   model and the delay line's preview, its first move held for the 10 ticks), or the actuator
+   test's ramp; then the nonlinear-gain correction, the dead-band correction, the dither, the
+   output limits; the control deviation monitor.
 
 The 10 ms task checks the line tension against the overload limit. The RAM outputs are the
 variables the signal map (``firmware/winch/signals.py``) binds to the transmitted signals.
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 from canlayer.com import ComRx
 from canlayer.intwidth import I16, I32, U16, U32
+from firmware.common.blocks.fgm import FgmState, fgm_solve, fgm_state, fgm_warm_start, rate_box
 from firmware.common.ecu_app import E2E_REASON, EcuApp, Supervised
 from firmware.common.fixedpoint import mul_q, rshift_round, sat, sub_sat
 from firmware.common.states import STATE_RUN
@@ -31,6 +34,7 @@ from firmware.winch.blocks import (
     EncoderState,
     WinchPidState,
     deadband_correct,
+    delay_ahead,
     delay_init,
     delay_push,
     delay_sp,
@@ -41,7 +45,7 @@ from firmware.winch.blocks import (
     winch_pid_reset,
     winch_pid_step,
 )
-from firmware.winch.calibration import MODE_RAMP_TEST, WinchCal
+from firmware.winch.calibration import CONTROLLER_MPC, MODE_RAMP_TEST, MPC_STEP_MS, WinchCal
 
 # DTC bits of the DtcMask signal. (name, what tripped it, unit of the freeze value)
 DTC_ENCODER_TIMEOUT = 0
@@ -107,6 +111,9 @@ class WinchApp(EcuApp):
     sat_dir: I32
     track_ticks: I32
     ramp_phase_u32: U32
+    mpc_u_q16: I32
+    mpc_pos_q16: I32
+    mpc_ticks: I32
 
     def __init__(self, cal: WinchCal, com_rx: ComRx) -> None:
         self.cal = cal
@@ -136,6 +143,10 @@ class WinchApp(EcuApp):
         self.corr_v_q12 = 0
         self.pos_rev_q10 = 0
         self.sp_rev_q10 = 0
+        self.s_mpc: FgmState = fgm_state(cal.mpc)
+        self.mpc_u_q16 = 0  # the move applied, held between solves (V Q16)
+        self.mpc_pos_q16 = 0  # the position at the last solve (the speed estimate's)
+        self.mpc_ticks = 0  # ticks since the last solve
 
     # ------------------------------------------------------------------ tasks
     def task_1ms(self, tick: int) -> None:
@@ -192,6 +203,10 @@ class WinchApp(EcuApp):
         self.ramp_phase_u32 = 0
         self.sat_dir = 0
         self.track_ticks = 0
+        self.s_mpc = fgm_state(self.cal.mpc)
+        self.mpc_u_q16 = 0
+        self.mpc_pos_q16 = self.pos_rev_q16
+        self.mpc_ticks = 0
 
     def _outputs_off(self) -> None:
         """Valve at its neutral (inside the dead band: no flow), no dither."""
@@ -215,6 +230,10 @@ class WinchApp(EcuApp):
         cal = self.cal
         if cal.control_mode == MODE_RAMP_TEST:
             u: I32 = self._ramp_v_q16()
+        elif cal.controller == CONTROLLER_MPC:
+            u = self._mpc_u_q16()
+            if self._deviation_lasts(tick):
+                return
         else:
             u = winch_pid_step(cal.pid, self.s_pid, self.sp_rev_q16, self.pos_rev_q16,
                                self.sat_dir)
@@ -236,6 +255,36 @@ class WinchApp(EcuApp):
         self.valve_v_q12 = rshift_round(v, 4)
         self.pid_v_q12 = rshift_round(u, 4)
         self.corr_v_q12 = rshift_round(u_corr, 4)
+
+    def _mpc_u_q16(self) -> I32:
+        """The MPC's move (V Q16): every ``MPC_STEP_MS`` ticks a solve from the state (the
+        speed the encoder moved over the last step), the move applied last and the errors of
+        the delay line's preview, each saturated to the range the solver's words are proven
+        for; held in between."""
+        cal = self.cal
+        if self.mpc_ticks > 0:
+            self.mpc_ticks -= 1
+            return self.mpc_u_q16
+        self.mpc_ticks = MPC_STEP_MS - 1
+        p = cal.mpc
+        pos: I32 = self.pos_rev_q16
+        w_max: I32 = cal.mpc_w_max_q16
+        e_max: I32 = cal.mpc_e_max_q16
+        theta: list[int] = [0] * p.n_theta
+        theta[0] = sat(sub_sat(pos, self.mpc_pos_q16) * (1000 // MPC_STEP_MS), -w_max, w_max)
+        theta[1] = self.mpc_u_q16
+        i: I32 = 1
+        while i <= cal.mpc_np:
+            # the set point i steps ahead (delay_sp has moved the line to the next tick)
+            r: I32 = delay_ahead(cal.delay, self.s_delay, i * MPC_STEP_MS - 1)
+            theta[i + 1] = sat(sub_sat(r, pos), -e_max, e_max)
+            i += 1
+        self.mpc_pos_q16 = pos
+        lo, hi = rate_box(p, self.mpc_u_q16 << 4, cal.mpc_du_max_q20)
+        fgm_warm_start(p, self.s_mpc, lo, hi)
+        z = fgm_solve(p, self.s_mpc, theta, lo, hi)
+        self.mpc_u_q16 = rshift_round(z[0], 4)  # Q20 -> Q16
+        return self.mpc_u_q16
 
     def _deviation_lasts(self, tick: int) -> bool:
         """Control deviation monitor; True (DTC set, LIMP, outputs off) once it trips."""

@@ -70,11 +70,19 @@ def delay_sp(p: DelayParams, s: DelayState) -> I32:
     """The set point (rev Q16) for this tick: the heave ``delay_ticks`` ago, linearly
     interpolated between the two samples around that time (until enough samples have
     arrived, the oldest one holds). Call once per tick, after any :func:`delay_push`."""
-    if s.count == 0:
-        return 0
-    back: I32 = p.delay_ticks - s.ticks_since  # ticks before the newest sample
+    sp: I32 = delay_ahead(p, s, 0)
     if s.ticks_since < p.delay_ticks + p.period_ticks:
         s.ticks_since += 1
+    return sp
+
+
+def delay_ahead(p: DelayParams, s: DelayState, ahead: I32) -> I32:
+    """The set point (rev Q16) ``ahead`` ticks from this one, as far as the delay line knows it:
+    within the delay it is a heave sample already received (the MPC's preview, the paper's
+    reason for the delay); beyond it, the newest sample held. Changes nothing."""
+    if s.count == 0:
+        return 0
+    back: I32 = p.delay_ticks - s.ticks_since - ahead  # ticks before the newest sample
     if back <= 0:
         h: I32 = _sample(p, s, 0)
     else:

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from canlayer.intwidth import I32, U32, RecordError, check_record
 from canlayer.params import CalibrationError, Param, ParamSet, enum, flag, integer, less_than, real
 from canlayer.timebase import TICK_HZ, TICK_S
+from firmware.common.blocks.fgm import FgmParams
 from firmware.common.qformat import q
 from firmware.common.secoc_cal import SECOC_PARAMS, SecOcCal, secoc_cal
 from firmware.winch.blocks import (
@@ -39,6 +40,7 @@ from firmware.winch.blocks import (
     GainCorrParams,
     WinchPidParams,
 )
+from firmware.winch.mpc_design import Z_FRAC, MpcDesignError, MpcSpec, ThetaRange, design
 
 SETPOINT = "set point"
 PID = "PID"
@@ -50,6 +52,10 @@ MODEL = "prediction model"
 SUPERVISION = "supervision"
 
 CONTROL_MODES = ("heave", "ramp_test")
+CONTROLLERS = ("pid", "mpc")
+CONTROLLER_PID, CONTROLLER_MPC = 0, 1
+MPC_STEP_MS = 10  # the MPC's step (the paper's 10 ms): it solves every 10th tick
+MPC_E_MAX_REV = 8.0  # reference errors over the horizon the MPC's words are proven for
 MODE_HEAVE, MODE_RAMP_TEST = 0, 1
 GAIN_AXIS_V = 4.0  # the gain table spans linear-model voltages of +-4 V ...
 GAIN_DX_LOG2 = 8  # ... every 2**8 Q12 = 62.5 mV: 129 points (the knee falls between two)
@@ -136,6 +142,28 @@ _DECLARATIONS: tuple[Param, ...] = (
     real("model_tau_s", "s", 1.0 / 24.0, 0.002, 1.0, MODEL,
          "Its time constant: the speed follows the voltage as a first-order lag "
          "[PAPER: a corner near 24 rad/s, 1/24 s; MEASURED by hil identify winch]."),
+    enum("winch_controller", CONTROLLERS, "pid", MODEL,
+         "pid: the paper's PID (eq. 2); mpc: the model predictive controller, a fixed number of "
+         "fast-gradient iterations in fixed point every 10 ms on the model above, its reference "
+         "preview the set-point delay's (issue 11: no heave prediction yet)."),
+    integer("mpc_np_steps", "steps", 50, 2, 100, MODEL,
+            "MPC prediction horizon Np in 10 ms steps [ASSUMED: the paper's digits were lost; "
+            "0.5 s, a few speed time constants and the 0.2 s preview]."),
+    integer("mpc_nc_steps", "steps", 10, 1, 50, MODEL,
+            "MPC control horizon Nc in 10 ms steps (the move held after it) [ASSUMED]."),
+    real("mpc_q_per_rev2", "1/rev^2", 1.0, 0.0, 1e6, MODEL,
+         "MPC weight on the position error squared (the paper's Q)."),
+    real("mpc_rho_per_v2", "1/V^2", 0.01, 0.0, 1e6, MODEL,
+         "MPC weight on the voltage squared (the paper's P) [ASSUMED: with mpc_lam_per_v2 it "
+         "keeps the condensed Hessian's condition number near 400, which 20 iterations of the "
+         "fast gradient method need]."),
+    real("mpc_lam_per_v2", "1/V^2", 0.01, 0.0, 1e6, MODEL,
+         "MPC weight on the voltage's step-to-step change squared (the paper's R) [ASSUMED]."),
+    integer("mpc_iters", "-", 20, 1, 200, MODEL,
+            "Fast-gradient iterations per solve (fixed: the 10 ms task's cost is known)."),
+    real("mpc_du_max_v", "V", 1.0, 0.01, 10.0, MODEL,
+         "Largest change of the MPC's voltage from one 10 ms step to the next (the rate "
+         "bound)."),
     # ---------------------------------------------------------------- supervision
     integer("encoder_cpr", "count/rev", 4096, 16, 1 << 20, SUPERVISION,
             "Encoder counts per motor revolution (the plant's encoder_cpr)."),
@@ -201,6 +229,12 @@ class WinchCal:
     rx_timeout_periods: I32
     init_valid_ticks: I32
     secoc: SecOcCal
+    controller: I32
+    mpc: FgmParams
+    mpc_np: I32
+    mpc_du_max_q20: I32
+    mpc_e_max_q16: I32  # the reference errors the solver's words are proven for
+    mpc_w_max_q16: I32  # the speeds (rps) likewise
 
 
 def measured_speed_rps(u_v: float, v: Mapping[str, float | int]) -> float:
@@ -250,6 +284,19 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal
     cycle = int(v["heave_cycle_ms"])
     delay = int(v["sp_delay_ms"])
     cpr = int(v["encoder_cpr"])
+    # the MPC's parameter range: speeds up to the encoder's plausibility limit, voltages up to
+    # the output bound, reference errors up to MPC_E_MAX_REV (the app saturates to these)
+    mpc_range = ThetaRange(w_rps=v["encoder_max_rps"], u_v=v["u_max_v"], e_rev=MPC_E_MAX_REV)
+    try:
+        qp = design(MpcSpec(
+            gain_rps_per_v=v["model_gain_rps_per_v"], tau_s=v["model_tau_s"],
+            step_s=MPC_STEP_MS * 1e-3, np_steps=int(v["mpc_np_steps"]),
+            nc_steps=int(v["mpc_nc_steps"]), q_per_rev2=v["mpc_q_per_rev2"],
+            rho_per_v2=v["mpc_rho_per_v2"], lam_per_v2=v["mpc_lam_per_v2"],
+            u_max_v=v["u_max_v"], iters=int(v["mpc_iters"])), mpc_range)
+    except MpcDesignError as exc:
+        raise CalibrationError(f"the MPC cannot be built from this calibration: {exc}") \
+            from None
     cal = WinchCal(
         control_mode=int(v["control_mode"]),
         delay=DelayParams(delay, cycle, q(1.0 / (math.pi * v["drum_diameter_m"]), 16),
@@ -271,6 +318,12 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal
         rx_timeout_periods=int(v["rx_timeout_periods"]),
         init_valid_ticks=int(v["init_valid_ms"]),
         secoc=secoc_cal(v),
+        controller=int(v["winch_controller"]),
+        mpc=qp.fgm,
+        mpc_np=int(v["mpc_np_steps"]),
+        mpc_du_max_q20=q(v["mpc_du_max_v"], Z_FRAC),
+        mpc_e_max_q16=q(mpc_range.e_rev, 16),
+        mpc_w_max_q16=q(mpc_range.w_rps, 16),
     )
     try:
         check_record(cal, "WinchCal")

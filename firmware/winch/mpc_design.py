@@ -162,8 +162,8 @@ def design(spec: MpcSpec, theta: ThetaRange | None = None) -> MpcQp:
     m = np.eye(n) - h / lip
     g = -f / lip
     g_frac = _frac_for(float(np.max(np.abs(g))), "gradient matrix F / L")
-    m_q = tuple(tuple(int(round(x * 2**M_FRAC)) for x in row) for row in m)
-    g_q = tuple(tuple(int(round(x * 2**g_frac)) for x in row) for row in g)
+    m_q = tuple(int(round(x * 2**M_FRAC)) for x in m.ravel())  # row-major
+    g_q = tuple(int(round(x * 2**g_frac)) for x in g.ravel())
     u_max_q = int(round(spec.u_max_v * 2**Z_FRAC))
     if u_max_q >= 2**(WORD_BITS - 2):
         raise MpcDesignError(f"the MPC's voltage bound {spec.u_max_v:g} V does not fit "
@@ -205,9 +205,10 @@ def check_words(p: FgmParams, theta: ThetaRange) -> None:
     z_max = max(max(abs(x) for x in p.lo_q), max(abs(x) for x in p.hi_q))
     y_max = z_max + (p.beta_q15 * span >> BETA_FRAC) + 1
     for j in range(p.n):
-        acc_c = sum(abs(gq) * t for gq, t in zip(p.g_q[j], th_q, strict=True))
+        g_row = p.g_q[j * p.n_theta:(j + 1) * p.n_theta]
+        acc_c = sum(abs(gq) * t for gq, t in zip(g_row, th_q, strict=True))
         c_max = (acc_c >> p.g_shift) + 1
-        acc_m = sum(abs(mq) for mq in p.m_q[j]) * y_max
+        acc_m = sum(abs(mq) for mq in p.m_q[j * p.n:(j + 1) * p.n]) * y_max
         t_max = (acc_m >> p.m_frac) + 1 + c_max
         for value, bits, what in ((acc_c, ACC_BITS, "G theta accumulator"),
                                   (acc_m, ACC_BITS, "M y accumulator"),

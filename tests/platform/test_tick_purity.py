@@ -481,13 +481,13 @@ def test_mutations_dunder_and_float_method_calls_are_refused(line: str) -> None:
 
 
 # --------------------------------------------------------------------------- the winch ECU
-@pytest.fixture(scope="module")
-def winch_run() -> tuple[Trace, list[int]]:
-    """The winch ECU through INIT, RUN (PID, corrections, dither on a moving heave) and LIMP
-    (encoder frames stop at tick 250), against a rough integrator of its valve voltage."""
+@pytest.fixture(scope="module", params=["pid", "mpc"])
+def winch_run(request: pytest.FixtureRequest) -> tuple[Trace, list[int], str]:
+    """The winch ECU through INIT, RUN (PID or MPC, corrections, dither on a moving heave) and
+    LIMP (encoder frames stop at tick 250), against a rough integrator of its valve voltage."""
     from ecubench import WinchEcuBench
 
-    bench = WinchEcuBench()
+    bench = WinchEcuBench({"winch_controller": request.param})
     trace = Trace()
     states: list[int] = []
     count, volts = 0, 5.745
@@ -504,17 +504,20 @@ def winch_run() -> tuple[Trace, list[int]]:
         out = traced_tick(bench.node, trace)
         volts = bench.valve_v(out)
         states.append(bench.app.ecu_state)
-    return trace, states
+    return trace, states, request.param
 
 
-def test_winch_tick_is_firmware_only_and_integer_only(winch_run: tuple[Trace, list[int]]) -> None:
-    trace, states = winch_run
+def test_winch_tick_is_firmware_only_and_integer_only(
+        winch_run: tuple[Trace, list[int], str]) -> None:
+    trace, states, controller = winch_run
     assert {STATE_INIT, STATE_RUN, STATE_LIMP} <= set(states)
     for f in sorted(trace.files()):
         assert in_tick_dirs(Path(f).resolve()), f"tick reached non-firmware code: {f}"
-    assert {"winch_pid_step", "gain_correct", "deadband_correct", "dither_step", "delay_sp",
-            "delay_push", "encoder_rev_q16", "WinchApp._control", "EcuApp._state_step",
-            "EcuApp._supervise_rx", "WinchApp._outputs_off"} <= trace.names()
+    control = {"winch_pid_step"} if controller == "pid" else {
+        "WinchApp._mpc_u_q16", "delay_ahead", "rate_box", "fgm_warm_start", "fgm_solve"}
+    assert control | {"gain_correct", "deadband_correct", "dither_step", "delay_sp",
+                      "delay_push", "encoder_rev_q16", "WinchApp._control", "EcuApp._state_step",
+                      "EcuApp._supervise_rx", "WinchApp._outputs_off"} <= trace.names()
     for module, name in trace.c_calls - {("sys", "setprofile")}:
         assert module in (None, "builtins"), f"C call into {module}.{name}"
         assert name not in BANNED_NAMES | {"pow", "divmod", "__truediv__", "fromhex"}, name

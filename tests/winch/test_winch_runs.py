@@ -26,11 +26,14 @@ def winch(tmp: Path, name: str, profile: str = "testcase", duration_s: float = 4
 @pytest.fixture(scope="module")
 def tracking(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
     """30 s of each reference (the metric from 10 s on), the PID with every correction and
-    without the gain and dead-band corrections."""
+    without the gain and dead-band corrections, and the MPC."""
     tmp = tmp_path_factory.mktemp("tracking")
+    mpc = {"winch_controller": "mpc"}
     return {
         "testcase": winch(tmp, "tc", "testcase", 30.0),
         "benchmark": winch(tmp, "bm", "benchmark", 30.0),
+        "testcase_mpc": winch(tmp, "tcm", "testcase", 30.0, mpc),
+        "benchmark_mpc": winch(tmp, "bmm", "benchmark", 30.0, mpc),
         "testcase_no_gain": winch(tmp, "tcg", "testcase", 30.0, {"gain_correction_enable": 0}),
         "testcase_raw": winch(tmp, "tcr", "testcase", 30.0, {"linearize_enable": 0}),
     }
@@ -41,6 +44,31 @@ def test_pid_tracks_within_the_papers_pid_figures(tracking: dict[str, dict]) -> 
     assert tracking["benchmark"]["track_err_std_cm"] <= 2.4
     for m in tracking.values():
         assert m["final_state"] == "RUN" and m["metric_ticks"] >= 19_000
+
+
+def test_the_mpc_tracks_within_1_2_cm_and_better_than_the_pid(tracking: dict[str, dict]) -> None:
+    """The MPC (the calibration's model, the delay line's 0.2 s preview, no heave prediction
+    yet) on both records: under issue 11's 1.2 cm and below the PID on each."""
+    for ref in ("testcase", "benchmark"):
+        mpc, pid = tracking[f"{ref}_mpc"], tracking[ref]
+        assert mpc["final_state"] == "RUN" and mpc["dtcs"] == []
+        assert mpc["track_err_std_cm"] <= 1.2
+        assert mpc["track_err_std_cm"] < 0.6 * pid["track_err_std_cm"]
+
+
+def test_mpc_runs_repeat_bit_for_bit(tmp_path: Path) -> None:
+    """Lockstep with the MPC: two runs of the same scenario, on virtual and on unix, give the
+    same trace."""
+    traces = []
+    for i, transport in enumerate(("virtual", "virtual", "unix")):
+        cfg = RunConfig(target="winch", profile="testcase", duration_s=3.0,
+                        transport=transport, sets={"winch_controller": "mpc"},
+                        out=str(tmp_path / f"r{i}"), plot=False)
+        run(cfg)
+        with np.load(tmp_path / f"r{i}" / "trace.npz") as z:
+            traces.append({k: z[k] for k in z.files})
+    for other in traces[1:]:
+        assert all(np.array_equal(traces[0][k], other[k]) for k in traces[0])
 
 
 def test_the_corrections_are_worth_it(tracking: dict[str, dict]) -> None:

@@ -51,21 +51,21 @@ BETA_FRAC = 15
 class FgmParams:
     """One QP's offline data (``mpc_design`` builds it): sizes, iterations, matrices.
 
-    ``m_q``: ``n`` rows of ``n`` entries, Q(``m_frac``); ``g_q``: ``n`` rows of ``n_theta``
-    entries, Q(``g_frac``) against ``theta`` in Q(``theta_frac``), giving ``c`` in
-    Q(``z_frac``); ``lo_q``/``hi_q``: the box per move, Q(``z_frac``).
+    ``m_q``: ``n`` x ``n``, row-major, Q(``m_frac``); ``g_q``: ``n`` x ``n_theta``, row-major,
+    Q(``g_frac``) against ``theta`` in Q(``theta_frac``), giving ``c`` in Q(``z_frac``);
+    ``lo_q``/``hi_q``: the box per move, Q(``z_frac``).
     """
 
     n: I32
     n_theta: I32
     iters: I32
-    m_q: tuple[tuple[int, ...], ...]
-    g_q: tuple[tuple[int, ...], ...]
+    m_q: tuple[I32, ...]
+    g_q: tuple[I32, ...]
     m_frac: I32
     g_shift: I32  # g_frac + theta_frac - z_frac: the shift from G theta to Q(z_frac)
     beta_q15: I32
-    lo_q: tuple[int, ...]
-    hi_q: tuple[int, ...]
+    lo_q: tuple[I32, ...]
+    hi_q: tuple[I32, ...]
 
 
 @dataclass(slots=True)
@@ -113,17 +113,20 @@ def fgm_solve(p: FgmParams, s: FgmState, theta_q: list[int], lo: list[int],
     hi`` (within the static one); the solution is kept in ``s`` and returned
     (Q(``z_frac``))."""
     n: I32 = p.n
+    nt: I32 = p.n_theta
+    g = p.g_q
     c: list[int] = [0] * n
     j: I32 = 0
     while j < n:
-        row = p.g_q[j]
+        base: I32 = j * nt
         acc: I64 = 0
         m: I32 = 0
-        while m < p.n_theta:
-            acc += row[m] * theta_q[m]
+        while m < nt:
+            acc += g[base + m] * theta_q[m]
             m += 1
         c[j] = rshift_round(acc, p.g_shift)
         j += 1
+    mq = p.m_q
     z = s.z_q
     y = list(z)
     it: I32 = 0
@@ -131,11 +134,11 @@ def fgm_solve(p: FgmParams, s: FgmState, theta_q: list[int], lo: list[int],
         z_new: list[int] = [0] * n
         j = 0
         while j < n:
-            row = p.m_q[j]
+            base = j * n
             acc = 0
             k: I32 = 0
             while k < n:
-                acc += row[k] * y[k]
+                acc += mq[base + k] * y[k]
                 k += 1
             t: I64 = rshift_round(acc, p.m_frac) + c[j]
             z_new[j] = sat(t, lo[j], hi[j])
