@@ -136,9 +136,9 @@ _DECLARATIONS: tuple[Param, ...] = (
          "quarter period is many speed time constants (1/24 s)."),
     # ---------------------------------------------------------------- prediction model
     real("model_gain_rps_per_v", "rps/V", 1.8, 0.1, 20.0, MODEL,
-         "Prediction model of the linearized winch, for the MPC (issue 11; the firmware "
-         "does not read it yet): motor speed per volt of linear-model (corrected) voltage in "
-         "steady state [PAPER: 1.8 rps/V; MEASURED by hil identify winch]."),
+         "Prediction model of the linearized winch, the MPC's (winch_controller=mpc): motor "
+         "speed per volt of linear-model (corrected) voltage in steady state [PAPER: 1.8 "
+         "rps/V; MEASURED by hil identify winch]."),
     real("model_tau_s", "s", 1.0 / 24.0, 0.002, 1.0, MODEL,
          "Its time constant: the speed follows the voltage as a first-order lag "
          "[PAPER: a corner near 24 rad/s, 1/24 s; MEASURED by hil identify winch]."),
