@@ -483,6 +483,16 @@ class UdsLink:
             detail = " ".join(str(exc).split(". ")[0].split())
             raise self.fail(f"{what} response {shown or '(empty)'}: {detail}") from None
 
+    def drop_late_answers(self, n: int, timeout_s: float) -> int:
+        """Wait up to ``timeout_s`` each for at most ``n`` answers still due to requests sent
+        again (their first answers came late), and drop them; returns how many came."""
+        got = 0
+        for _ in range(n):
+            if self.client.conn.wait_frame(timeout=timeout_s, exception=False) is None:
+                break
+            got += 1
+        return got
+
     def read(self, spec: DidSpec, label: str | None = None) -> DidValue:
         """ReadDataByIdentifier (0x22) of one DID, decoded."""
         self.client.config["data_identifiers"][spec.number] = spec.codec

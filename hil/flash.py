@@ -222,6 +222,12 @@ def download(link: UdsLink, blob: bytes, max_block_length: int,
                 if attempt == TRANSFER_RETRIES:
                     raise exc.with_reason(f"{exc.reason} ({attempt + 1} attempts)") from None
                 retries += 1
+        if attempt:
+            # The answer taken may have been a late one to an earlier send of this block; the
+            # ECU answers every send (a repeat "answered, not written"), so as many answers as
+            # there were repeats may still come: each is waited for (P2) and dropped, else it
+            # would be taken for the next block's ("unexpected response 76 <this counter>").
+            link.drop_late_answers(attempt, P2_CLIENT_MS / 1000)
         if progress is not None:
             progress(i + 1, n, min((i + 1) * per_block, len(blob)), len(blob))
     return n, retries

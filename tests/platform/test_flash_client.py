@@ -250,6 +250,10 @@ def test_a_channel_with_nobody_on_it_is_refused_at_once(tmp_path):
 
 
 # --------------------------------------------------------------------------- a stand-in server
+LATE_S = 0.1  # a late answer: after the client's P2 (75 ms), within two of them
+LATE_REPEAT_S = 0.03  # and the repeat's answer, later than the client's next request
+
+
 class FakeEcu:
     """Enough of the ECU's UDS server, on ISO-TP on a virtual bus, to drive the client through
     every step: sessions, seed and key, erase with a 0x78 first, download, the two checks, a
@@ -259,11 +263,14 @@ class FakeEcu:
 
     def __init__(self, channel: str, *, mnbl: int = uds.MAX_BLOCK_LENGTH,
                  lose_answers: frozenset[int] = frozenset(), mute_counter: int | None = None,
+                 late_answers: frozenset[int] = frozenset(),
                  refuse_key: bool = False,
                  refuse_dependencies: str | None = None, boot_old: bool = False,
                  erase_s: float = 0.15, reboot_s: float = 0.3) -> None:
         self.channel, self.mnbl, self.refuse_key = channel, mnbl, refuse_key
         self.lose, self.mute_counter = set(lose_answers), mute_counter
+        self.late = set(late_answers)  # blocks answered after the client's P2 (a slow ECU)
+        self.slow_repeat = False
         self.refuse_dependencies, self.boot_old = refuse_dependencies, boot_old
         self.erase_s, self.reboot_s = erase_s, reboot_s
         self.requests: list[bytes] = []
@@ -346,6 +353,9 @@ class FakeEcu:
             if ctr == self.mute_counter:
                 return []
             if ctr == self.last_block and self.writes:  # a repeat of the last block
+                if self.slow_repeat:  # still slow: its answer comes after the next request
+                    self.slow_repeat = False
+                    return [LATE_REPEAT_S, ok + r[1:2]]
                 return [ok + r[1:2]]
             if ctr != (self.last_block + 1) & 0xFF:
                 return no(0x73)
@@ -354,6 +364,10 @@ class FakeEcu:
             if self.writes in self.lose:
                 self.lose.discard(self.writes)
                 return []  # the answer is lost
+            if self.writes in self.late:
+                self.late.discard(self.writes)
+                self.slow_repeat = True
+                return [LATE_S, ok + r[1:2]]  # after the client gave up and sent it again
             return [ok + r[1:2]]
         if sid == 0x37:
             return [ok]
@@ -448,6 +462,17 @@ def test_the_block_counter_wraps_from_ff_to_00(fake, tmp_path):
 def test_a_lost_answer_is_repeated_with_the_same_counter(fake, tmp_path):
     r = _flash(fake, _image(tmp_path))
     assert [q[:2] for q in fake.requests if q[0] == 0x36] == [b"\x36\x01", b"\x36\x02",
+                                                              b"\x36\x02"]
+    assert (r.retries, fake.writes) == (1, 2)
+
+
+@pytest.mark.parametrize("fake", [{"late_answers": {1}}], indirect=True)
+def test_a_late_answer_and_the_answer_to_its_repeat_are_both_taken(fake, tmp_path):
+    """A slow ECU (the VM tier's, emulated) answers block 1 after the client's P2: the client
+    sends it again, takes the late answer for the repeat, and must not take the repeat's own
+    answer, which follows, for block 2's ("unexpected response 76 01")."""
+    r = _flash(fake, _image(tmp_path))
+    assert [q[:2] for q in fake.requests if q[0] == 0x36] == [b"\x36\x01", b"\x36\x01",
                                                               b"\x36\x02"]
     assert (r.retries, fake.writes) == (1, 2)
 
