@@ -437,7 +437,7 @@ class BusSpec:
         keys: dict[str, MacKey] = {}
         out.messages = []
         for m in self.plain.messages:
-            if m.secoc_capable and m.secoc is None:
+            if m.secoc_capable:  # the plain bus's messages: none secured yet
                 assert m.e2e is not None
                 ecu = Path(m.source).stem
                 if ecu not in keys:

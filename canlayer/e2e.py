@@ -267,7 +267,7 @@ class E2ERxState:
         )
 
 
-def _inc_u16(n: U16) -> U16:
+def inc_u16(n: U16) -> U16:
     """Saturating u16 increment."""
     if n < U16_MAX:
         return n + 1
@@ -287,7 +287,7 @@ def _accept(state: E2ERxState, counter: U8, crc: U16) -> None:
     state.last_crc = crc
     state.lost = 0
     state.candidate = -1
-    state.n_ok = _inc_u16(state.n_ok)
+    state.n_ok = inc_u16(state.n_ok)
 
 
 def e2e_lost(state: E2ERxState) -> None:
@@ -309,7 +309,7 @@ def e2e_check(state: E2ERxState, payload: bytes | bytearray, layout: E2eLayout) 
         crc = payload[0] | (payload[1] << 8)
         crc_ok = crc == crc16_profile5(payload, layout.data_id)
     if not crc_ok:
-        state.n_bad_crc = _inc_u16(state.n_bad_crc)
+        state.n_bad_crc = inc_u16(state.n_bad_crc)
         e2e_lost(state)
         return E2E_BAD_CRC
     counter: U8 = payload[COUNTER_BYTE]
@@ -319,9 +319,9 @@ def e2e_check(state: E2ERxState, payload: bytes | bytearray, layout: E2eLayout) 
         return E2E_OK
     delta: U8 = (counter - last) & COUNTER_MASK
     if delta == 0:
-        state.n_repeated = _inc_u16(state.n_repeated)
+        state.n_repeated = inc_u16(state.n_repeated)
         if crc != state.last_crc:  # the same counter, other content: a stuck counter or a forgery
-            state.n_conflict = _inc_u16(state.n_conflict)
+            state.n_conflict = inc_u16(state.n_conflict)
             state.conflict_crc = crc
         return E2E_REPEATED
     # The frames already rejected for their CRC explain a gap of up to ``lost`` counts: the
@@ -330,15 +330,15 @@ def e2e_check(state: E2ERxState, payload: bytes | bytearray, layout: E2eLayout) 
     max_delta: U8 = 1 + state.lost
     if delta <= max_delta:
         if delta > 1:
-            state.n_ok_some_lost = _inc_u16(state.n_ok_some_lost)
+            state.n_ok_some_lost = inc_u16(state.n_ok_some_lost)
         _accept(state, counter, crc)
         return E2E_OK
     cand = state.candidate
     if cand >= 0 and ((counter - cand) & COUNTER_MASK) == 1:
         # Two consecutive frames continue a new sequence: the sender jumped, follow it.
-        state.n_resync = _inc_u16(state.n_resync)
+        state.n_resync = inc_u16(state.n_resync)
         _accept(state, counter, crc)
         return E2E_OK
     state.candidate = counter  # remembered, not followed: a lone foreign frame costs only itself
-    state.n_wrong_sequence = _inc_u16(state.n_wrong_sequence)
+    state.n_wrong_sequence = inc_u16(state.n_wrong_sequence)
     return E2E_WRONGSEQUENCE

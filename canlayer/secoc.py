@@ -55,6 +55,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 
+from canlayer.e2e import inc_u16
 from canlayer.intwidth import I64, U16, U32
 
 AUTH_BYTES = 8  # the authentic PDU, padded to 8 bytes
@@ -169,23 +170,19 @@ class SecOcRxState:
                 f"n_mac_fail={self.n_mac_fail})")
 
 
-def _inc_u16(n: U16) -> U16:
-    return n + 1 if n < 0xFFFF else 0xFFFF
-
-
 def secoc_verify(state: SecOcRxState, frame: bytes | bytearray, layout: SecOcLayout) -> bool:
     """Check one received secured frame and update ``state``; True: the authentic PDU (bytes
     0..auth_length-1) may go on to the E2E check."""
     if len(frame) != SECURED_LENGTH:
-        state.n_mac_fail = _inc_u16(state.n_mac_fail)
+        state.n_mac_fail = inc_u16(state.n_mac_fail)
         return False
     fv: U32 = frame_fv(frame)
     if fv <= state.last_fv or layout.key.mac(_mac_input(frame, fv, layout.data_id)) != bytes(
             frame[MAC_BYTE:]):
-        state.n_mac_fail = _inc_u16(state.n_mac_fail)
+        state.n_mac_fail = inc_u16(state.n_mac_fail)
         return False
     state.last_fv = fv
-    state.n_ok = _inc_u16(state.n_ok)
+    state.n_ok = inc_u16(state.n_ok)
     return True
 
 

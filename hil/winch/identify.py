@@ -77,7 +77,8 @@ def fit_first_order(u_ms: np.ndarray, w_meas: np.ndarray, idx: np.ndarray, n: in
         k = float(m @ w_meas) / mm if mm > 0 else 0.0
         return k, float(np.sum((k * m - w_meas) ** 2))
 
-    lo, hi = math.log(TAU_RANGE_S[0]), math.log(TAU_RANGE_S[1])
+    log_min, log_max = math.log(TAU_RANGE_S[0]), math.log(TAU_RANGE_S[1])
+    lo, hi = log_min, log_max
     g = (math.sqrt(5) - 1) / 2
     x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
     f1, f2 = k_and_cost(x1)[1], k_and_cost(x2)[1]
@@ -92,8 +93,7 @@ def fit_first_order(u_ms: np.ndarray, w_meas: np.ndarray, idx: np.ndarray, n: in
             f2 = k_and_cost(x2)[1]
     log_tau = (lo + hi) / 2
     k, cost = k_and_cost(log_tau)
-    if k <= 0 or not all(math.log(t) + 1e-3 < log_tau < math.log(TAU_RANGE_S[1]) - 1e-3
-                         for t in TAU_RANGE_S[:1]):
+    if k <= 0 or not log_min + 1e-3 < log_tau < log_max - 1e-3:  # at a bound: no lag found
         raise IdentifyFailed(f"identify winch: the speed does not follow the voltage as a lag "
                              f"(fit K={k:.4g} rps/V, tau={math.exp(log_tau):.4g} s)")
     return k, math.exp(log_tau), math.sqrt(cost / len(w_meas))
