@@ -147,6 +147,7 @@ class WinchApp(EcuApp):
         self.mpc_u_q16 = 0  # the move applied, held between solves (V Q16)
         self.mpc_pos_q16 = 0  # the position at the last solve (the speed estimate's)
         self.mpc_ticks = 0  # ticks since the last solve
+        self.mpc_theta: list[int] = [0] * cal.mpc.n_theta  # the last solve's parameter vector
 
     # ------------------------------------------------------------------ tasks
     def task_1ms(self, tick: int) -> None:
@@ -270,7 +271,7 @@ class WinchApp(EcuApp):
         pos: I32 = self.pos_rev_q16
         w_max: I32 = cal.mpc_w_max_q16
         e_max: I32 = cal.mpc_e_max_q16
-        theta: list[int] = [0] * p.n_theta
+        theta: list[int] = self.mpc_theta  # kept for the bench's cost-gap check (read only)
         theta[0] = sat(sub_sat(pos, self.mpc_pos_q16) * (1000 // MPC_STEP_MS), -w_max, w_max)
         theta[1] = self.mpc_u_q16
         i: I32 = 1
