@@ -11,12 +11,15 @@ Base task (1 ms), in this order:
    the valve at its neutral, inside the dead band, no dither: the motor stops).
 4. In RUN: the paper's PID (eq. 2) on the delayed heave, or the MPC (``winch_controller=mpc``:
    every 10th tick a fast-gradient solve, ``firmware.common.blocks.fgm``, on the calibration's
-   model and the delay line's preview, its first move held for the 10 ticks), or the actuator
-   test's ramp; then the nonlinear-gain correction, the dead-band correction, the dither, the
-   output limits; the control deviation monitor.
+   model and the reference preview: the delay line's samples, and beyond the newest one the
+   heave prediction's; its first move held for the 10 ticks), or the actuator test's ramp;
+   then the nonlinear-gain correction, the dead-band correction, the dither, the output
+   limits; the control deviation monitor.
 
-The 10 ms task checks the line tension against the overload limit. The RAM outputs are the
-variables the signal map (``firmware/winch/signals.py``) binds to the transmitted signals.
+The 10 ms task checks the line tension against the overload limit. The 100 ms task runs the
+heave prediction (``firmware/winch/predict.py``, with the MPC only) on the newest heave sample.
+The RAM outputs are the variables the signal map (``firmware/winch/signals.py``) binds to the
+transmitted signals.
 """
 # fxp: tick
 
@@ -46,6 +49,13 @@ from firmware.winch.blocks import (
     winch_pid_step,
 )
 from firmware.winch.calibration import CONTROLLER_MPC, MODE_RAMP_TEST, MPC_STEP_MS, WinchCal
+from firmware.winch.predict import (
+    PredictState,
+    predict_heave,
+    predict_state,
+    predict_tick,
+    predict_update,
+)
 
 # DTC bits of the DtcMask signal. (name, what tripped it, unit of the freeze value)
 DTC_ENCODER_TIMEOUT = 0
@@ -114,6 +124,9 @@ class WinchApp(EcuApp):
     mpc_u_q16: I32
     mpc_pos_q16: I32
     mpc_ticks: I32
+    pred_mid_m_q11: I16
+    pred_end_m_q11: I16
+    pred_valid: I32
 
     def __init__(self, cal: WinchCal, com_rx: ComRx) -> None:
         self.cal = cal
@@ -148,12 +161,18 @@ class WinchApp(EcuApp):
         self.mpc_pos_q16 = 0  # the position at the last solve (the speed estimate's)
         self.mpc_ticks = 0  # ticks since the last solve
         self.mpc_theta: list[int] = [0] * cal.mpc.n_theta  # the last solve's parameter vector
+        self.s_pred: PredictState = predict_state(cal.predict)
+        self.pred_mid_m_q11 = 0  # the heave predicted for predict_mid_ms from now
+        self.pred_end_m_q11 = 0  # ... and predict_end_ms, the horizon's end (WINCH_PREDICT)
+        self.pred_valid = 0
 
     # ------------------------------------------------------------------ tasks
     def task_1ms(self, tick: int) -> None:
         self.com.process(tick)
         inputs_ok = self._supervise_rx(tick)
         inputs_ok = self._read_inputs(tick) and inputs_ok
+        if self.cal.predict.enable:
+            self._predict_outputs()
         self._state_step(tick, inputs_ok, self.cal.init_valid_ticks)
         if self.ecu_state == STATE_RUN:
             self._control(tick)
@@ -174,7 +193,24 @@ class WinchApp(EcuApp):
             self._outputs_off()
 
     def task_100ms(self, tick: int) -> None:
-        return None
+        p = self.cal.predict
+        hv = self._heave
+        if not p.enable or hv.values is None or hv.timed_out or hv.invalid:
+            return
+        # delay_sp has counted this tick already: the newest sample's age now is one less
+        age: I32 = self.s_delay.ticks_since - 1
+        predict_update(p, self.s_pred, self.heave_m_q11, age if age > 0 else 0)
+
+    def _predict_outputs(self) -> None:
+        """The anchor ages a tick; the two reported predictions, heave m Q11 for
+        ``predict_mid_ms`` and ``predict_end_ms`` from now (0 until the first transform)."""
+        s = self.s_pred
+        predict_tick(s)
+        self.pred_valid = s.ready
+        if s.ready:
+            p = self.cal.predict
+            self.pred_mid_m_q11 = predict_heave(p, s, self.cal.predict_mid_ms)
+            self.pred_end_m_q11 = predict_heave(p, s, self.cal.predict_end_ms)
 
     # ------------------------------------------------------------------ pieces
     def _read_inputs(self, tick: int) -> bool:
@@ -260,8 +296,9 @@ class WinchApp(EcuApp):
     def _mpc_u_q16(self) -> I32:
         """The MPC's move (V Q16): every ``MPC_STEP_MS`` ticks a solve from the state (the
         speed the encoder moved over the last step), the move applied last and the errors of
-        the delay line's preview, each saturated to the range the solver's words are proven
-        for; held in between."""
+        the preview (the delay line's samples; beyond the newest, the heave prediction once it
+        is ready), each saturated to the range the solver's words are proven for; held in
+        between."""
         cal = self.cal
         if self.mpc_ticks > 0:
             self.mpc_ticks -= 1
@@ -274,10 +311,19 @@ class WinchApp(EcuApp):
         theta: list[int] = self.mpc_theta  # kept for the bench's cost-gap check (read only)
         theta[0] = sat(sub_sat(pos, self.mpc_pos_q16) * (1000 // MPC_STEP_MS), -w_max, w_max)
         theta[1] = self.mpc_u_q16
+        d = cal.delay
+        # the set point ahead ticks from now is the heave ahead - delay_ticks from now: a
+        # received sample up to the newest one (ticks_since - 1 ticks old), predicted beyond
+        known: I32 = d.delay_ticks - (self.s_delay.ticks_since - 1)
+        predicted: bool = cal.predict_preview != 0 and self.s_pred.ready != 0
         i: I32 = 1
         while i <= cal.mpc_np:
-            # the set point i steps ahead (delay_sp has moved the line to the next tick)
-            r: I32 = delay_ahead(cal.delay, self.s_delay, i * MPC_STEP_MS - 1)
+            ahead: I32 = i * MPC_STEP_MS
+            if predicted and ahead > known:
+                r: I32 = mul_q(predict_heave(cal.predict, self.s_pred, ahead - d.delay_ticks),
+                               d.rev_per_m_q16, 11)
+            else:  # (delay_sp has moved the line to the next tick)
+                r = delay_ahead(d, self.s_delay, ahead - 1)
             theta[i + 1] = sat(sub_sat(r, pos), -e_max, e_max)
             i += 1
         self.mpc_pos_q16 = pos

@@ -29,7 +29,9 @@ from dataclasses import dataclass
 from canlayer.intwidth import I32, U32, RecordError, check_record
 from canlayer.params import CalibrationError, Param, ParamSet, enum, flag, integer, less_than, real
 from canlayer.timebase import TICK_HZ, TICK_S
+from firmware.common.blocks.fft import FftParams
 from firmware.common.blocks.fgm import FgmParams
+from firmware.common.blocks.rls import RlsParams
 from firmware.common.qformat import q
 from firmware.common.secoc_cal import SECOC_PARAMS, SecOcCal, secoc_cal
 from firmware.winch.blocks import (
@@ -41,6 +43,7 @@ from firmware.winch.blocks import (
     WinchPidParams,
 )
 from firmware.winch.mpc_design import Z_FRAC, MpcDesignError, MpcSpec, ThetaRange, design
+from firmware.winch.predict import TABLE_STEP_MS, TASK_MS, PredictParams
 
 SETPOINT = "set point"
 PID = "PID"
@@ -49,6 +52,7 @@ LINEARIZE = "linearization"
 DITHER = "dither"
 TEST = "actuator test"
 MODEL = "prediction model"
+PREDICT = "heave prediction"
 SUPERVISION = "supervision"
 
 CONTROL_MODES = ("heave", "ramp_test")
@@ -59,7 +63,15 @@ MPC_E_MAX_REV = 8.0  # reference errors over the horizon the MPC's words are pro
 MODE_HEAVE, MODE_RAMP_TEST = 0, 1
 GAIN_AXIS_V = 4.0  # the gain table spans linear-model voltages of +-4 V ...
 GAIN_DX_LOG2 = 8  # ... every 2**8 Q12 = 62.5 mV: 129 points (the knee falls between two)
-SINE_TABLE_LEN = 256  # the dither's table: phase >> 24
+SINE_TABLE_LEN = 256  # the dither's and the heave prediction's table: phase >> 24
+PREDICT_PEAK_FLOOR_LOG2 = 6  # a spectral peak below 1/64 of the strongest's power (1/8 of
+# its amplitude) is leakage or noise, not a wave mode worth a regressor
+PREDICT_MIN_HZ = 0.04  # no wave mode slower than 25 s (ship heave: periods of 3 to 25 s); a
+# partly filled window's leakage puts spurious peaks in the lowest bins
+PREDICT_MATCH_BINS = 1  # a peak within a bin of a mode's last frequency is the same mode
+PREDICT_AMP_MAX_M = 16.0  # the amplitude estimates' bound: the heave signal's range
+PREDICT_P_MAX = 0.25  # the RLS covariance's bound: with n = 7 parameters the P update's
+# product K_i (P phi)_j stays below (n p_max)^2 2^60 / lambda < 2^62 (firmware.common.blocks.rls)
 
 _DECLARATIONS: tuple[Param, ...] = (
     # ---------------------------------------------------------------- set point
@@ -145,7 +157,7 @@ _DECLARATIONS: tuple[Param, ...] = (
     enum("winch_controller", CONTROLLERS, "pid", MODEL,
          "pid: the paper's PID (eq. 2); mpc: the model predictive controller, a fixed number of "
          "fast-gradient iterations in fixed point every 10 ms on the model above, its reference "
-         "preview the set-point delay's (issue 11: no heave prediction yet)."),
+         "preview the set-point delay's, and beyond it the heave prediction's."),
     integer("mpc_np_steps", "steps", 50, 2, 100, MODEL,
             "MPC prediction horizon Np in 10 ms steps [ASSUMED: the paper's digits were lost; "
             "0.5 s, a few speed time constants and the 0.2 s preview]."),
@@ -164,6 +176,36 @@ _DECLARATIONS: tuple[Param, ...] = (
     real("mpc_du_max_v", "V", 1.0, 0.01, 10.0, MODEL,
          "Largest change of the MPC's voltage from one 10 ms step to the next (the rate "
          "bound)."),
+    # ---------------------------------------------------------------- heave prediction
+    flag("predict_enable", 1, PREDICT,
+         "winch_controller=mpc: predict the heave beyond the newest sample (FFT modes, a "
+         "Kalman filter of their amplitudes and phases; firmware/winch/predict.py) and report "
+         "it in WINCH_PREDICT."),
+    flag("predict_preview", 0, PREDICT,
+         "Feed the prediction to the MPC's preview beyond the set-point delay; 0: the preview "
+         "holds the newest heave sample there [MEASURED: on the 80 s test case the MPC tracks "
+         "0.60 cm holding and 0.81 cm with the prediction (README, issue 11); until the "
+         "MPC's weights are tuned with it, off]."),
+    integer("predict_modes", "-", 3, 1, 3, PREDICT,
+            "Wave modes tracked (the spectrum's strongest peaks) [the test case's three]."),
+    integer("predict_fft_points", "-", 64, 16, 256, PREDICT,
+            "Samples in the spectral window, a power of two (one FFT stage runs per 100 ms)."),
+    integer("predict_fft_spacing_ms", "ms", 800, 100, 2000, PREDICT,
+            "Spacing of the window's samples, a multiple of 100 ms (each the mean of the 100 ms "
+            "samples between) [ASSUMED: 64 x 0.8 s = 51.2 s resolves modes 0.02 Hz apart; "
+            "Nyquist 0.625 Hz is above sea waves]."),
+    real("predict_min_window_s", "s", 12.8, 0.2, 600.0, PREDICT,
+         "History needed before the first transform (the rest of the window is zeros until "
+         "it fills) [ASSUMED: a quarter window, a few wave periods]."),
+    real("predict_walk", "-", 1e-3, 0.0, 1.0, PREDICT,
+         "How fast the amplitudes and phases may drift: the variance of their random walk "
+         "per 100 ms relative to the heave samples' noise (the Kalman form of the estimator; "
+         "a mode whose frequency the FFT got slightly wrong turns slowly) [ASSUMED: tuned on "
+         "the test case and the benchmark-like record]."),
+    integer("predict_buffer_ms", "ms", 500, TABLE_STEP_MS, 2000, PREDICT,
+            "How far beyond the newest heave sample the prediction reaches (the table, every "
+            f"{TABLE_STEP_MS} ms); it must cover the MPC horizon beyond the set-point delay, "
+            "plus the 100 ms between predictions and one heave cycle."),
     # ---------------------------------------------------------------- supervision
     integer("encoder_cpr", "count/rev", 4096, 16, 1 << 20, SUPERVISION,
             "Encoder counts per motor revolution (the plant's encoder_cpr)."),
@@ -235,6 +277,10 @@ class WinchCal:
     mpc_du_max_q20: I32
     mpc_e_max_q16: I32  # the reference errors the solver's words are proven for
     mpc_w_max_q16: I32  # the speeds (rps) likewise
+    predict: PredictParams
+    predict_preview: I32
+    predict_mid_ms: I32  # the two predictions WINCH_PREDICT reports, ms after the frame's
+    predict_end_ms: I32  # tick: 200 (the paper's Fig. 4) and the MPC horizon's end
 
 
 def measured_speed_rps(u_v: float, v: Mapping[str, float | int]) -> float:
@@ -270,11 +316,71 @@ def _deadband(v: Mapping[str, float | int]) -> DeadBandParams:
                           q(blend, 16), q((half + blend) / blend, 8))
 
 
+# sin(pi/2) = 1.0 is one past Q15's top
+SINE_Q15 = tuple(min(q(math.sin(2 * math.pi * i / SINE_TABLE_LEN), 15), (1 << 15) - 1)
+                 for i in range(SINE_TABLE_LEN))
+
+
 def _dither(v: Mapping[str, float | int]) -> DitherParams:
-    sine = tuple(q(math.sin(2 * math.pi * i / SINE_TABLE_LEN), 15) for i in range(SINE_TABLE_LEN))
-    sine = tuple(min(s, (1 << 15) - 1) for s in sine)  # sin(pi/2) = 1.0 is one past Q15's top
     return DitherParams(int(v["dither_enable"]), q(v["dither_hz"] / TICK_HZ * 2 ** 32, 0),
-                        q(v["dither_amp_v"], 16), sine)
+                        q(v["dither_amp_v"], 16), SINE_Q15)
+
+
+def _fft(log2n: int) -> FftParams:
+    n = 1 << log2n
+    w = [2 * math.pi * k / n for k in range(n // 2)]
+    bitrev = tuple(int(format(k, f"0{log2n}b")[::-1], 2) for k in range(n))
+    return FftParams(log2n, tuple(q(math.cos(a), 14) for a in w),
+                     tuple(q(math.sin(a), 14) for a in w), bitrev)
+
+
+def _predict(v: Mapping[str, float | int], mpc_reach_ms: int) -> PredictParams:
+    """The heave predictor's records; ``mpc_reach_ms``: how far beyond the newest heave sample
+    the MPC's preview reaches (its horizon minus the set-point delay)."""
+    n = int(v["predict_fft_points"])
+    spacing = int(v["predict_fft_spacing_ms"])
+    if n & (n - 1):
+        raise CalibrationError(f"predict_fft_points = {n}: the FFT needs a power of two "
+                               "(16, 32, 64, 128 or 256)")
+    if spacing % TASK_MS:
+        raise CalibrationError(f"predict_fft_spacing_ms = {spacing}: a multiple of {TASK_MS} "
+                               "ms (the window is sampled by the 100 ms task)")
+    min_fill = math.ceil(v["predict_min_window_s"] * 1000 / spacing)
+    if min_fill > n:
+        raise CalibrationError(
+            f"predict_min_window_s = {v['predict_min_window_s']:g} s is longer than the "
+            f"window ({n} x {spacing} ms = {n * spacing / 1000:g} s)")
+    buffer = int(v["predict_buffer_ms"])
+    need = mpc_reach_ms + TASK_MS + int(v["heave_cycle_ms"])
+    if v["winch_controller"] == CONTROLLER_MPC and v["predict_enable"] and need > buffer:
+        raise CalibrationError(
+            f"the MPC horizon (mpc_np_steps x {MPC_STEP_MS} ms) reaches {mpc_reach_ms} ms "
+            f"beyond the set-point delay, {need} ms with the prediction's age; the prediction "
+            f"buffer (predict_buffer_ms) holds {buffer} ms: raise it or shorten the horizon")
+    amp = q(PREDICT_AMP_MAX_M, 24)
+    n_theta = 1 + 2 * int(v["predict_modes"])
+    return PredictParams(
+        enable=int(v["predict_enable"] and v["winch_controller"] == CONTROLLER_MPC),
+        modes=int(v["predict_modes"]),
+        decim=spacing // TASK_MS,
+        min_fill=max(4, min_fill),
+        fft=_fft(n.bit_length() - 1),
+        peak_floor_log2=PREDICT_PEAK_FLOOR_LOG2,
+        k_min=max(1, math.ceil(PREDICT_MIN_HZ * n * spacing / 1000)),
+        match_q8=PREDICT_MATCH_BINS << 8,
+        bin_den=n * spacing,
+        # a Kalman filter of a random walk (lambda = 1, the walk on P's diagonal); P relative
+        # to the measurement noise, dimensionless (theta and y both m): P_MAX at the start, so
+        # the first samples move the estimates fast
+        rls=RlsParams(n=n_theta, lambda_q30=q(1.0, 30), inv_lambda_q30=q(1.0, 30),
+                      p0_q30=q(PREDICT_P_MAX, 30), p_min_q30=q(1e-5, 30),
+                      p_max_q30=q(PREDICT_P_MAX, 30),
+                      trace_max_q30=q(n_theta * PREDICT_P_MAX, 30),
+                      theta_lo_q24=(-amp,) * n_theta, theta_hi_q24=(amp,) * n_theta,
+                      walk_q30=q(v["predict_walk"], 30)),
+        table_len=buffer // TABLE_STEP_MS + 1,
+        sine_q15=SINE_Q15,
+    )
 
 
 def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal:
@@ -297,6 +403,8 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal
     except MpcDesignError as exc:
         raise CalibrationError(f"the MPC cannot be built from this calibration: {exc}") \
             from None
+    np_ms = int(v["mpc_np_steps"]) * MPC_STEP_MS
+    predict = _predict(v, max(0, np_ms - delay))
     cal = WinchCal(
         control_mode=int(v["control_mode"]),
         delay=DelayParams(delay, cycle, q(1.0 / (math.pi * v["drum_diameter_m"]), 16),
@@ -324,6 +432,10 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal
         mpc_du_max_q20=q(v["mpc_du_max_v"], Z_FRAC),
         mpc_e_max_q16=q(mpc_range.e_rev, 16),
         mpc_w_max_q16=q(mpc_range.w_rps, 16),
+        predict=predict,
+        predict_preview=int(v["predict_preview"] and predict.enable),
+        predict_mid_ms=min(200, max(0, np_ms - delay)),
+        predict_end_ms=max(0, np_ms - delay),
     )
     try:
         check_record(cal, "WinchCal")

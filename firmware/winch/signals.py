@@ -21,4 +21,7 @@ SIGNAL_MAP: dict[tuple[str, str], FwSignal] = {
     ("WINCH_DIAG", "DtcMask"): FwSignal("dtc_mask"),
     ("WINCH_DIAG", "RejectedFrames"): FwSignal("n_rx_rejected"),
     ("WINCH_DIAG", "RxTimeouts"): FwSignal("n_rx_timeouts"),
+    ("WINCH_PREDICT", "PredictHeaveMid"): FwSignal("pred_mid_m_q11", 11),
+    ("WINCH_PREDICT", "PredictHeaveEnd"): FwSignal("pred_end_m_q11", 11),
+    ("WINCH_PREDICT", "PredictValid"): FwSignal("pred_valid"),
 }

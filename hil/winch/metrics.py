@@ -27,6 +27,8 @@ was the end of its records: ours runs to the end of the run).
   ECU's corrected voltage, the dead band skipped and before the dither) and
   ``speed_rps`` averaged over bins of ticks (at most ``HYST_MAX_SAMPLES`` bins).
 
+* The heave prediction's error (``hil.winch.predict_metrics``): ``predict_err_*``.
+
 Values that cannot be computed (no evaluated tick) are None. The paper's results are
 ``PAPER_PID_STD_CM`` and ``PAPER_MPC_STD_CM`` (experimental, Table II / section V), to print
 beside ours.
@@ -41,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from canlayer.timebase import TICK_S
+from hil.winch.predict_metrics import predict_metrics
 from plant_emulator.trace import CHUNK_ROWS, Trace
 
 __all__ = [
@@ -197,6 +200,8 @@ def winch_metrics(trace: Trace, values: Mapping[str, Any], states: Mapping[str, 
         "mean_power_in_w": energy_j / (n * TICK_S) if n else None,
         "energy_in_kj": energy_j / 1000.0 if n else None,
         "hysteresis_width_v": bins.width_v(),
+        **predict_metrics(trace, values, round(metric_start_s(n * TICK_S) / TICK_S),
+                          100.0 / cm_per_rev),
     }
 
 

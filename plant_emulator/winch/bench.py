@@ -6,6 +6,8 @@ gives ``WINCH_HEAVE`` (the heave profile, Q11 m, rounded half up and clamped to 
 ``WINCH_ENCODER`` (counts, int32) and ``WINCH_AUX`` (tension N, pump pressure Q6 bar, both
 clamped to 0..65535); ``on_rx`` takes the accepted ``WINCH_VALVE`` (the valve driver holds the
 last ``ValveVoltage``, Q12 V) and the ECU's status and control terms for the trace;
+the ECU's heave prediction (``WINCH_PREDICT``: ``pred_mid_m`` and ``pred_end_m`` as last
+received, ``pred_rx`` 1 on the ticks a frame arrived, for the prediction error metric);
 ``integrate`` records trace row ``k`` (state at ``t = k``, the valve voltage applied over
 ``[k, k+1]``) and steps the plant one tick. Before the first command, and from a command timeout
 until the next accepted one, the valve sits at the neutral voltage (the dead-band centre,
@@ -46,6 +48,7 @@ TRACE_COLUMNS = (
     "heave_m", "sp_rev", "pos_rev", "speed_rps", "line_speed_m_s", "enc_count", "valve_v",
     "spool_v", "flow_lpm", "p_pump_bar", "p_load_bar", "power_in_w", "power_out_w",
     "tension_n", "ecu_sp_rev", "ecu_pos_rev", "pid_v", "corr_v", "spool_stuck",
+    "pred_mid_m", "pred_end_m", "pred_rx",
 )
 FAULT_KINDS = {"encoder-jump": "COUNTS", "load-step": "NEWTONS", "spool-stuck": "MS"}
 
@@ -67,7 +70,7 @@ class WinchBench:
         self._neutral_v = p.neutral_v
         lay = {name: spec[name].layout for name in
                ("WINCH_HEAVE", "WINCH_ENCODER", "WINCH_AUX", "WINCH_VALVE", "WINCH_STATUS",
-                "WINCH_CONTROL")}
+                "WINCH_CONTROL", "WINCH_PREDICT")}
         self._n = {name: len(layout.names) for name, layout in lay.items()}
         self._i_heave = lay["WINCH_HEAVE"].index("HeavePosition")
         self._i_enc = lay["WINCH_ENCODER"].index("EncoderCount")
@@ -79,11 +82,16 @@ class WinchBench:
         self._i_status = (st.index("SetpointRev"), st.index("PositionRev"))
         c = lay["WINCH_CONTROL"]
         self._i_control = (c.index("PidVoltage"), c.index("CorrectedVoltage"))
+        pr = lay["WINCH_PREDICT"]
+        self._i_predict = (pr.index("PredictHeaveMid"), pr.index("PredictHeaveEnd"),
+                           pr.index("PredictValid"))
         self.valve_q12: int | None = None  # the held command (None: none yet, or timed out)
         self.ecu_sp_q10 = 0
         self.ecu_pos_q10 = 0
         self.pid_q12 = 0
         self.corr_q12 = 0
+        self.pred_q11 = (0, 0)  # the ECU's predictions, as last received (valid ones only)
+        self.pred_rx_k = -1  # the tick the last valid one arrived
         self.stuck_until = -1  # spool-stuck holds the spool in ticks k < stuck_until
         self._k = 0
         self._sp_k, self._sp = -1, 0.0  # the heave of tick _sp_k (begin_tick)
@@ -136,6 +144,11 @@ class WinchBench:
             self.ecu_sp_q10, self.ecu_pos_q10 = (values[i] for i in self._i_status)
         elif message == "WINCH_CONTROL":
             self.pid_q12, self.corr_q12 = (values[i] for i in self._i_control)
+        elif message == "WINCH_PREDICT":
+            i_mid, i_end, i_valid = self._i_predict
+            if values[i_valid]:
+                self.pred_q11 = (values[i_mid], values[i_end])
+                self.pred_rx_k = k
         # WINCH_DIAG: the ECU's diagnostics are in its own report, not the plant's trace
 
     # ------------------------------------------------------------------ physics
@@ -156,7 +169,8 @@ class WinchBench:
             self._tr = tr
             self._cols = tuple(tr[c] for c in TRACE_COLUMNS)
         (c_heave, c_sp, c_pos, c_speed, c_line, c_enc, c_valve, c_spool, c_flow, c_pp, c_pl,
-         c_pin, c_pout, c_ten, c_esp, c_epos, c_pid, c_corr, c_stuck) = self._cols
+         c_pin, c_pout, c_ten, c_esp, c_epos, c_pid, c_corr, c_stuck, c_pmid, c_pend,
+         c_prx) = self._cols
         heave = self._heave(k)
         c_heave[i] = heave
         c_sp[i] = heave * self._rev_per_m
@@ -178,4 +192,7 @@ class WinchBench:
         c_pid[i] = self.pid_q12 / Q12
         c_corr[i] = self.corr_q12 / Q12
         c_stuck[i] = 1.0 if stuck else 0.0
+        c_pmid[i] = self.pred_q11[0] / Q11
+        c_pend[i] = self.pred_q11[1] / Q11
+        c_prx[i] = 1.0 if self.pred_rx_k == k else 0.0
         p.step_tick(v)

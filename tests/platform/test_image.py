@@ -75,7 +75,7 @@ def test_the_header_layout_is_pinned() -> None:
 
 
 @pytest.mark.parametrize("target,count,payload,size", [("etb", 56, 368, 432),
-                                                       ("winch", 44, 256, 320)])
+                                                       ("winch", 52, 290, 354)])
 def test_the_targets_payload_and_image_sizes_are_pinned(target, count, payload, size) -> None:
     lay = layout(PARAMS[target])
     assert (len(lay.entries), lay.payload_size, lay.image_size) == (count, payload, size)
@@ -328,7 +328,7 @@ def test_an_etb_image_parsed_as_winch_is_refused() -> None:
     blob = _image("etb")
     _refused(blob, "wrong target: the image is for etb, expected winch", "winch", target="winch")
     text = _refused(blob, "wrong parameter layout", "winch")
-    assert "56 parameters, 368 bytes" in text and "44 parameters, 256 bytes" in text
+    assert "56 parameters, 368 bytes" in text and "52 parameters, 290 bytes" in text
     img = parse_image(blob, PARAMS["winch"], KEY, strict=False, target="winch")
     assert not img.layout_ok and img.values is None and img.crc_ok and img.tag_ok
     assert len(img.errors) == 2
@@ -478,7 +478,7 @@ def test_hil_image_build_winch_configuration_with_a_key(tmp_path) -> None:
     assert r.returncode == 0, r.stderr
     img = parse_image(out.read_bytes(), PARAMS["winch"], bytes([0x22] * 32),
                       target="winch", kind="configuration")
-    assert img.values == PARAMS["winch"].defaults() and len(out.read_bytes()) == 320
+    assert img.values == PARAMS["winch"].defaults() and len(out.read_bytes()) == 354
 
 
 BUILD = ("image", "build", "--target", "etb", "--cal",

@@ -481,22 +481,35 @@ def test_mutations_dunder_and_float_method_calls_are_refused(line: str) -> None:
 
 
 # --------------------------------------------------------------------------- the winch ECU
-@pytest.fixture(scope="module", params=["pid", "mpc"])
+# "predict": the MPC with the heave prediction feeding its preview, the predictor's window
+# shrunk (16 samples 100 ms apart, the first transform after 0.4 s) so that it runs its FFT,
+# its peak search, its estimator and its table within the run
+WINCH_RUNS = {
+    "pid": ({"winch_controller": "pid"}, 300),
+    "mpc": ({"winch_controller": "mpc"}, 300),
+    "predict": ({"winch_controller": "mpc", "predict_preview": 1, "predict_fft_points": 16,
+                 "predict_fft_spacing_ms": 100, "predict_min_window_s": 0.4}, 1500),
+}
+
+
+@pytest.fixture(scope="module", params=list(WINCH_RUNS))
 def winch_run(request: pytest.FixtureRequest) -> tuple[Trace, list[int], str]:
     """The winch ECU through INIT, RUN (PID or MPC, corrections, dither on a moving heave) and
-    LIMP (encoder frames stop at tick 250), against a rough integrator of its valve voltage."""
+    LIMP (encoder frames stop 50 ticks before the end), against a rough integrator of its valve
+    voltage."""
     from ecubench import WinchEcuBench
 
-    bench = WinchEcuBench({"winch_controller": request.param})
+    sets, ticks = WINCH_RUNS[request.param]
+    bench = WinchEcuBench(sets)
     trace = Trace()
     states: list[int] = []
     count, volts = 0, 5.745
-    for t in range(300):
+    for t in range(ticks):
         if volts > 7.12:  # a crude valve: reel in above the band, out below it
             count += round((volts - 7.12) * 7)
         elif volts < 4.37:
             count -= round((4.37 - volts) * 7)
-        if t < 250:
+        if t < ticks - 50:
             bench.bus.send("WINCH_ENCODER", EncoderCount=count)
         if t % 10 == 0:
             bench.bus.send("WINCH_HEAVE", HeavePosition=round(400 * math.sin(t / 40)))
@@ -515,6 +528,9 @@ def test_winch_tick_is_firmware_only_and_integer_only(
         assert in_tick_dirs(Path(f).resolve()), f"tick reached non-firmware code: {f}"
     control = {"winch_pid_step"} if controller == "pid" else {
         "WinchApp._mpc_u_q16", "delay_ahead", "rate_box", "fgm_warm_start", "fgm_solve"}
+    if controller == "predict":
+        control |= {"predict_update", "predict_tick", "predict_heave", "fft_load", "fft_stage",
+                    "fft_peaks", "_finish_transform", "_fill_table", "_rls_update_n", "sin_q15"}
     assert control | {"gain_correct", "deadband_correct", "dither_step", "delay_sp",
                       "delay_push", "encoder_rev_q16", "WinchApp._control", "EcuApp._state_step",
                       "EcuApp._supervise_rx", "WinchApp._outputs_off"} <= trace.names()
@@ -523,5 +539,7 @@ def test_winch_tick_is_firmware_only_and_integer_only(
         assert name not in BANNED_NAMES | {"pow", "divmod", "__truediv__", "fromhex"}, name
     reached = {Path(f).resolve() for f in trace.files()}
     listed = {FW_DIR / "winch/app.py", FW_DIR / "winch/blocks.py"}
+    if controller == "predict":
+        listed |= {FW_DIR / "winch/predict.py", FW_DIR / "common/blocks/fft.py"}
     assert listed <= reached
     assert [v for p in sorted(reached - {CHECKER}) for v in scan_file(p)] == []

@@ -51,6 +51,10 @@ class RlsParams:
     trace_max_q30: I64  # forgetting frozen above this
     theta_lo_q24: tuple[I32, ...]
     theta_hi_q24: tuple[I32, ...]
+    # the Kalman form: a random walk of theta, this variance (relative to the measurement
+    # noise's) added to P's diagonal after each update (with lambda = 1: P stays bounded where
+    # forgetting lets it grow on regressors that are collinear over the memory); 0: none
+    walk_q30: I32 = 0
 
 
 @dataclass(slots=True)
@@ -91,9 +95,9 @@ def rls_predict(s: RlsState, phi_q14: tuple[I32, ...]) -> I64:
 
 
 def rls_update(p: RlsParams, s: RlsState, phi_q14: tuple[I32, ...], y_q24: I64) -> None:
-    """One update (see the module docstring); ``n == 2`` takes the same integers by a path
-    written out for two parameters."""
-    if p.n == 2:
+    """One update (see the module docstring); ``n == 2`` without a walk takes the same
+    integers by a path written out for two parameters."""
+    if p.n == 2 and p.walk_q30 == 0:
         _rls_update_2(p, s, phi_q14, y_q24)
     else:
         _rls_update_n(p, s, phi_q14, y_q24)
@@ -124,7 +128,7 @@ def _rls_update_n(p: RlsParams, s: RlsState, phi_q14: tuple[I32, ...], y_q24: I6
             x: I64 = pm[idx(n, i, j)] - rshift_round(k[i] * pphi[j], P_FRAC)
             if not s.frozen:
                 x = rshift_round(x * p.inv_lambda_q30, P_FRAC)
-            pm[idx(n, i, j)] = x if i != j else sat(x, p.p_min_q30, p.p_max_q30)
+            pm[idx(n, i, j)] = x if i != j else sat(x + p.walk_q30, p.p_min_q30, p.p_max_q30)
     for i in range(n):  # off-diagonals within sqrt(P_ii P_jj), after the diagonal's clamp
         for j in range(i + 1, n):
             b: I64 = isqrt(pm[idx(n, i, i)] * pm[idx(n, j, j)])
