@@ -1,6 +1,6 @@
 """``hil``: the bench's command line (``hil run``, ``hil identify``, ``hil characterize``,
 ``hil bench``, ``hil bound``, ``hil busload``, ``hil params``, ``hil plant-params``,
-``hil image``, ``hil flash``, ``hil diag``).
+``hil image``, ``hil flash``, ``hil diag``, ``hil plot-compare``).
 
 User errors print one ``error: ...`` line and exit with status 2, never a traceback.
 """
@@ -350,6 +350,27 @@ def _add_ecu(sub: argparse._SubParsersAction, targets: dict) -> None:
                    help="accept an image older than the active one")
 
 
+def _add_plot_compare(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plot-compare", help="two winch runs of one reference side by side "
+                                            "(the paper's Figs. 6 and 7, PID | MPC): "
+                                            "reference and response, error, their std")
+    p.add_argument("run_a", metavar="RUN_PID", help="a winch run folder (hil run winch --out "
+                                                    "DIR): the left column")
+    p.add_argument("run_b", metavar="RUN_MPC", help="another run of the same reference (--set "
+                                                    "winch_controller=mpc): the right column")
+    p.add_argument("--out", default="out/pid_vs_mpc.png", metavar="FILE.png",
+                   help="the PNG to write (default out/pid_vs_mpc.png)")
+
+
+def _cmd_plot_compare(args: argparse.Namespace) -> int:
+    from hil.winch.plot import plot_compare
+
+    fig = plot_compare(Path(args.run_a), Path(args.run_b), Path(args.out))
+    titles = "; ".join(ax.get_title("left") for ax in fig.axes if ax.get_title("left"))
+    print(f"wrote {args.out} ({titles})")
+    return 0
+
+
 def _cmd_ecu(args: argparse.Namespace) -> int:
     from hil.config import MAX_DURATION_S, RunConfig, RunError, parse_sets
     from hil.ecu import run_ecu
@@ -491,6 +512,7 @@ def _main(argv: list[str] | None) -> int:
     _add_flash(sub)
     _add_diag(sub, targets)
     _add_ecu(sub, targets)
+    _add_plot_compare(sub)
     b = sub.add_parser("bench", help="benchmark: lockstep speed, tick cost, realtime jitter")
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
     b.add_argument("--realtime-duration", type=float, default=60.0, help="realtime run (s)")
@@ -562,6 +584,8 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         return cmd_diag(args)
     if args.cmd == "ecu":
         return _cmd_ecu(args)
+    if args.cmd == "plot-compare":
+        return _cmd_plot_compare(args)
     if args.cmd == "bench":
         from hil.benchmark import run_bench
         from hil.config import MAX_DURATION_S, RunError

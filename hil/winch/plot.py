@@ -8,6 +8,11 @@ response [rev], with a right axis in metres of heave (``m = rev * pi * 0.446``, 
 INIT (grey) and LIMP (red) periods are shaded on every panel. A private ``FigureCanvasAgg``
 rather than pyplot: the global backend is never changed.
 
+``plot_compare`` draws two runs of one reference side by side from their run folders (``hil
+plot-compare RUN_PID RUN_MPC``; ``tools/winch_table.py --mpc`` for every reference): panels
+(1) and (2) for each, one column per run on the same y-scales, each titled with its
+controller and tracking error std (``track_err_std_cm``).
+
 The trace is read in chunks and a long run drawn from per-bin minimum/maximum envelopes stroked
 in pieces (``hil.plotting``, shared with the throttle's plot): a run of any length is drawn in
 bounded memory.
@@ -40,7 +45,8 @@ from hil.plotting import (
 from hil.winch.metrics import SP_DELAY_MS_DEFAULT, delay_ticks, delayed_chunks
 from plant_emulator.trace import CHUNK_ROWS, Trace
 
-__all__ = ["TRACE_KEYS", "M_PER_REV", "decimated", "plot_run"]
+__all__ = ["TRACE_KEYS", "M_PER_REV", "WinchRun", "decimated", "load_winch_run", "plot_compare",
+           "plot_run"]
 
 TRACE_KEYS = ("t_ms", "sp_rev", "pos_rev", "valve_v", "ecu_state")
 LINE_KEYS = ("ref_rev", "pos_rev", "err_rev", "valve_v")
@@ -104,6 +110,27 @@ def _finish(ax: Axes, d: Decimated) -> None:
               fontsize=10, frameon=False, borderaxespad=0.2)
 
 
+def _position_panel(ax: Axes, d: Decimated, sp_delay_ms: int) -> None:
+    """The reference and the response [rev], heave [m] on the right axis."""
+    _draw(ax, d, "ref_rev", f"reference (heave delayed {sp_delay_ms} ms)", color="black",
+          lw=1.6)
+    _draw(ax, d, "pos_rev", "response (motor angle)", color="tab:red", lw=1.2, ls="--")
+    ax.set_ylabel("ang. pos. [rev]", fontsize=12)
+    ax.secondary_yaxis("right", functions=(lambda r: r * M_PER_REV,
+                                           lambda m: m / M_PER_REV)).set_ylabel(
+        "heave [m]", fontsize=12)
+
+
+def _error_panel(ax: Axes, d: Decimated) -> None:
+    """The tracking error [rev], [cm] on the right axis."""
+    _draw(ax, d, "err_rev", "error = reference - response", color="tab:blue", lw=1.0)
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.set_ylabel("error [rev]", fontsize=12)
+    ax.secondary_yaxis("right", functions=(lambda r: r * M_PER_REV * 100.0,
+                                           lambda cm: cm / (M_PER_REV * 100.0))).set_ylabel(
+        "error [cm]", fontsize=12)
+
+
 def plot_run(trace: Trace, out_png: Path, title: str, states: Mapping[str, int],
              sp_delay_ms: int = SP_DELAY_MS_DEFAULT) -> None:
     """Write a 1600x1000 px PNG of one run to ``out_png`` (parent directories created).
@@ -124,20 +151,8 @@ def plot_run(trace: Trace, out_png: Path, title: str, states: Mapping[str, int],
                                         gridspec_kw={"height_ratios": [3, 1.6, 1.4]})
     fig.suptitle(title, fontsize=15)
 
-    _draw(ax_pos, d, "ref_rev", f"reference (heave delayed {sp_delay_ms} ms)", color="black",
-          lw=1.6)
-    _draw(ax_pos, d, "pos_rev", "response (motor angle)", color="tab:red", lw=1.2, ls="--")
-    ax_pos.set_ylabel("ang. pos. [rev]", fontsize=12)
-    ax_pos.secondary_yaxis("right", functions=(lambda r: r * M_PER_REV,
-                                               lambda m: m / M_PER_REV)).set_ylabel(
-        "heave [m]", fontsize=12)
-
-    _draw(ax_err, d, "err_rev", "error = reference - response", color="tab:blue", lw=1.0)
-    ax_err.axhline(0.0, color="0.5", lw=0.6)
-    ax_err.set_ylabel("error [rev]", fontsize=12)
-    ax_err.secondary_yaxis("right", functions=(lambda r: r * M_PER_REV * 100.0,
-                                               lambda cm: cm / (M_PER_REV * 100.0))).set_ylabel(
-        "error [cm]", fontsize=12)
+    _position_panel(ax_pos, d, sp_delay_ms)
+    _error_panel(ax_err, d)
 
     _draw(ax_v, d, "valve_v", "valve voltage", color="tab:purple", lw=1.0)
     for i, v in enumerate(DEAD_BAND_V):
@@ -153,3 +168,126 @@ def plot_run(trace: Trace, out_png: Path, title: str, states: Mapping[str, int],
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=FIG_DPI)
+
+
+# ------------------------------------------------------------------ PID | MPC side by side
+
+
+@dataclass(frozen=True)
+class WinchRun:
+    """What the comparison plot takes from a winch run folder (``hil run winch --out DIR``)."""
+
+    rundir: Path
+    trace: Trace
+    states: dict[str, int]
+    sp_delay_ms: int
+    controller: str  # "PID" or "MPC" (the calibration's winch_controller)
+    reference: str  # e.g. "testcase", "jonswap Hs 2 m, Tp 9 s, seed 2", a CSV's path
+    std_cm: float  # the paper's metric, track_err_std_cm (hil.winch.metrics)
+    window_s: tuple[float, float]  # the ticks it is evaluated on [s]
+
+
+def _reference(cfg: Any) -> str:
+    """The heave record a run tracks, from its configuration: runs of one reference give the
+    same text."""
+    if cfg.profile_csv:
+        return str(cfg.profile_csv)
+    if cfg.profile != "jonswap":
+        return str(cfg.profile)
+    from hil.winch.profiles import JONSWAP_HS_M, JONSWAP_TP_S
+
+    hs = cfg.profile_args.get("hs_m", JONSWAP_HS_M)
+    tp = cfg.profile_args.get("tp_s", JONSWAP_TP_S)
+    return f"jonswap Hs {hs:g} m, Tp {tp:g} s, seed {cfg.seed}"
+
+
+def load_winch_run(rundir: Path) -> WinchRun:
+    """The run in ``rundir`` (its ``run_config.json`` and ``trace.npz``), its tracking error
+    std computed from the trace as ``metrics.json``'s is. RunError (one line naming the folder)
+    for a missing folder, one that holds no run, a run of another target, or a trace without a
+    tracking error to show."""
+    from firmware.winch.calibration import CONTROLLERS
+    from hil.config import RunConfig, RunError
+    from hil.results import ecu_states, load_trace
+    from hil.winch.metrics import winch_metrics
+
+    rundir = Path(rundir)
+    if not rundir.exists():
+        raise RunError(f"{rundir}: no such run folder")
+    if not rundir.is_dir():
+        raise RunError(f"{rundir}: not a run folder (a file)")
+    if not (rundir / "run_config.json").is_file():
+        raise RunError(f"{rundir}: not a run folder (no run_config.json; hil run winch --out "
+                       f"{rundir} makes one)")
+    try:
+        cfg = RunConfig.load(rundir)
+    except (OSError, ValueError, TypeError) as exc:
+        raise RunError(f"{rundir}/run_config.json: not a run configuration ({exc})") from None
+    if cfg.target != "winch":
+        raise RunError(f"{rundir}: a {cfg.target} run, not a winch run")
+    try:
+        target = cfg.get_target()
+        values = target.ecu.params.resolve(cfg.calibration_overrides(target))
+        plant = cfg.plant_values(target)
+    except ValueError as exc:  # TargetError, CalibrationError
+        raise RunError(f"{rundir}/run_config.json: {exc}") from None
+    trace = load_trace(rundir)
+    missing = [k for k in (*TRACE_KEYS, "speed_rps", "line_speed_m_s", "power_in_w", "corr_v")
+               if k not in trace]
+    if missing:
+        raise RunError(f"{rundir}/trace.npz: not a winch trace (no {', '.join(missing)})")
+    states = ecu_states(target, target.bus_spec())
+    m = winch_metrics(trace, values, states, plant)
+    if m["track_err_std_cm"] is None:
+        raise RunError(f"{rundir}: no tick in RUN after the transient, no tracking error to "
+                       "show")
+    return WinchRun(rundir, trace, states, int(values["sp_delay_ms"]),
+                    CONTROLLERS[int(values["winch_controller"])].upper(), _reference(cfg),
+                    float(m["track_err_std_cm"]), tuple(m["metric_window_s"]))
+
+
+def plot_compare(run_a: Path, run_b: Path, out_png: Path) -> Figure:
+    """Two winch runs of one reference side by side (the paper's Figs. 6 and 7 for the PID and
+    the MPC), a 1600x1000 px PNG at ``out_png`` (parent directories created): one column per
+    run, ``run_a`` left; top, the reference and the response [rev] with heave [m] on the right;
+    bottom, the error [rev] with [cm] on the right; both columns on the same y-scales, each
+    titled with its controller and tracking error std. Returns the figure (its ``axes``: the
+    four panels, row by row).
+
+    RunError (one line) for a folder :func:`load_winch_run` refuses, or two runs of different
+    references."""
+    from hil.config import RunError
+
+    runs = [load_winch_run(run_a), load_winch_run(run_b)]
+    if runs[0].reference != runs[1].reference:
+        raise RunError(f"{runs[0].rundir} and {runs[1].rundir} track different references "
+                       f"({runs[0].reference}; {runs[1].reference}): compare runs of one")
+    fig = Figure(figsize=FIG_SIZE_IN, dpi=FIG_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, 2, sharex="all", sharey="row",
+                        gridspec_kw={"height_ratios": [3, 1.6]})
+    fig.suptitle(f"WINCH {runs[0].reference}: {runs[0].controller} | {runs[1].controller}",
+                 fontsize=15)
+    t_ends: list[float] = []
+    for col, r in enumerate(runs):
+        d = decimated(r.trace, r.states, delay_ticks({"sp_delay_ms": r.sp_delay_ms}))
+        ax_pos, ax_err = axes[0][col], axes[1][col]
+        _position_panel(ax_pos, d, r.sp_delay_ms)
+        _error_panel(ax_err, d)
+        ax_pos.set_title(f"{r.controller}: tracking error std {r.std_cm:.2f} cm "
+                         f"({r.window_s[0]:.3g}-{r.window_s[1]:.3g} s)", loc="left", fontsize=13,
+                         pad=24)  # above the legend row
+        ax_err.set_xlabel("time [s]", fontsize=12)
+        if col:  # the shared scale's numbers are on the left column's axis
+            ax_pos.set_ylabel("")
+            ax_err.set_ylabel("")
+        for ax in (ax_pos, ax_err):
+            _finish(ax, d)
+        t_ends += d.t_ends_s
+    if t_ends:
+        t0, t1 = min(t_ends), max(t_ends)
+        axes[1][0].set_xlim(t0, t1 if t1 > t0 else t0 + 0.001)
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=FIG_DPI)
+    return fig
