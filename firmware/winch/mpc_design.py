@@ -217,3 +217,60 @@ def check_words(p: FgmParams, theta: ThetaRange) -> None:
             if value >= 2**bits:
                 raise MpcDesignError(f"the MPC's {what} (row {j}) would overflow "
                                      f"{bits + 1} bits: {value:.3g}")
+
+
+# ------------------------------------------------------------------ the float reference
+# The QP in float64, for checking the fixed-point solver (tests, and ``hil``'s cost-gap metric
+# on a run's recorded solves): one copy of the float iteration and the cost, numpy only.
+
+REF_ITERS = 20_000  # the reference's iteration cap (it stops once converged: ~500 here)
+REF_TOL = 1e-13  # ... converged: a projected gradient step moves no move more than this (V)
+
+
+def qp_cost(qp: MpcQp, z: np.ndarray, theta: np.ndarray) -> float:
+    """The condensed cost without its theta-only constant, ``0.5 z'Hz + z'F theta``."""
+    return float(0.5 * z @ qp.h @ z + z @ qp.f @ theta)
+
+
+def theta_cost_matrix(spec: MpcSpec) -> np.ndarray:
+    """``C`` with ``theta' C theta`` the cost's part that depends on theta alone (the cost of
+    the moves ``z = 0``): ``q |Phi_w w_0 - e|^2 + lam u_{-1}^2``. With it the condensed cost
+    is the horizon's ``J`` of the module docstring, a sum of squares (>= 0)."""
+    phi_w, _ = prediction(spec)
+    n = spec.np_steps
+    a = np.zeros((n, 2 + n))
+    a[:, 0] = phi_w
+    a[:, 2:] = -np.eye(n)
+    c = spec.q_per_rev2 * a.T @ a
+    c[1, 1] += spec.lam_per_v2
+    return c
+
+
+def fgm_float(qp: MpcQp, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, z0: np.ndarray,
+              iters: int, tol: float = 0.0) -> tuple[np.ndarray, int]:
+    """``fgm.fgm_solve``'s iteration in floats (the same ``M``, ``c``, ``beta``, clipping and
+    momentum, no rounding) from ``z0``: ``(z, iterations run)``. With ``tol > 0`` it stops
+    early once ``z`` is optimal to ``tol``: the projected gradient step from ``z``,
+    ``clip(M z + c) - z``, moves no component by more than ``tol`` (``tol = 0``: exactly
+    ``iters``)."""
+    m = np.eye(qp.h.shape[0]) - qp.h / qp.lipschitz
+    c = -(qp.f @ theta) / qp.lipschitz
+    z = np.asarray(z0, dtype=np.float64).copy()
+    y = z.copy()
+    for it in range(1, iters + 1):
+        z_new = np.clip(m @ y + c, lo, hi)
+        y = z_new + qp.beta * (z_new - z)
+        z = z_new
+        if tol > 0 and float(np.max(np.abs(np.clip(m @ z + c, lo, hi) - z))) <= tol:
+            return z, it
+    return z, iters
+
+
+def solve_float(qp: MpcQp, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The box-constrained QP ``min 0.5 z'Hz + z'F theta, lo <= z <= hi`` solved to float64
+    precision: the fast gradient iteration from the box's centre until it is optimal
+    (``REF_TOL``; its rate is ``1 - 1/sqrt(kappa)`` an iteration: about 500 iterations
+    for kappa 377), at most ``REF_ITERS``. ``tests/winch/test_mpc_solver.py`` checks it
+    against OSQP."""
+    z, _ = fgm_float(qp, theta, lo, hi, 0.5 * (lo + hi), REF_ITERS, REF_TOL)
+    return z

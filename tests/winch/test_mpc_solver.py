@@ -1,6 +1,7 @@
 """The winch MPC's QP and its fixed-point fast-gradient solver (issue 11, items 2 and 4): the
 solver against the same algorithm in floats (round-off only) and against OSQP (the QP's
-optimum), the word-length check, and the refusals.
+optimum), the float reference the run's cost-gap metric uses (``mpc_design.solve_float``)
+against OSQP, the word-length check, and the refusals.
 
 What is not here yet: the MPC in the 10 ms task (``winch_controller=mpc``), the heave
 prediction, the tracking results.
@@ -27,7 +28,11 @@ from firmware.winch.mpc_design import (
     ThetaRange,
     condense,
     design,
+    fgm_float,
     prediction,
+    qp_cost,
+    solve_float,
+    theta_cost_matrix,
 )
 
 SPEC = MpcSpec(gain_rps_per_v=1.86, tau_s=0.056)  # hil identify winch's model
@@ -52,20 +57,6 @@ def to_q(theta: np.ndarray) -> list[int]:
     return [int(round(x * 2**THETA_FRAC)) for x in theta]
 
 
-def float_fgm(theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, z0: np.ndarray,
-              iters: int) -> np.ndarray:
-    """The same iteration in floats."""
-    m = np.eye(QP.h.shape[0]) - QP.h / QP.lipschitz
-    c = -(QP.f @ theta) / QP.lipschitz
-    z = z0.copy()
-    y = z.copy()
-    for _ in range(iters):
-        z_new = np.clip(m @ y + c, lo, hi)
-        y = z_new + QP.beta * (z_new - z)
-        z = z_new
-    return z
-
-
 def osqp_solve(theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     n = QP.h.shape[0]
     prob = osqp.OSQP()
@@ -78,7 +69,7 @@ def osqp_solve(theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 def cost(z: np.ndarray, theta: np.ndarray) -> float:
-    return float(0.5 * z @ QP.h @ z + z @ QP.f @ theta)
+    return qp_cost(QP, z, theta)
 
 
 def fixed_solve(theta: np.ndarray, z0_q: list[int], du_max_v: float, iters: int | None = None
@@ -116,6 +107,7 @@ def test_the_condensed_cost_is_the_simulated_one() -> None:
                          + SPEC.rho_per_v2 * np.sum(z**2) + SPEC.lam_per_v2 * np.sum(du**2))
 
         const = sim(np.zeros_like(z))
+        assert th @ theta_cost_matrix(SPEC) @ th == pytest.approx(const, rel=1e-12)
         assert cost(z, th) + const == pytest.approx(sim(z), rel=1e-9, abs=1e-12)
 
 
@@ -147,7 +139,7 @@ def test_fixed_point_solver_is_the_float_iteration_within_round_off() -> None:
         z_q, lo, hi = fixed_solve(th, z0, du_max_v=0.5)
         z0_f = np.clip(np.array(z0[1:] + z0[-1:], dtype=float) * lsb,
                        np.array(lo) * lsb, np.array(hi) * lsb)
-        z_f = float_fgm(th, np.array(lo) * lsb, np.array(hi) * lsb, z0_f, QP.fgm.iters)
+        z_f, _ = fgm_float(QP, th, np.array(lo) * lsb, np.array(hi) * lsb, z0_f, QP.fgm.iters)
         worst = max(worst, float(np.max(np.abs(np.array(z_q) * lsb - z_f))))
     print(f"fixed vs float iteration: worst {worst / lsb:.1f} LSB (bound {tol / lsb:.0f})")
     assert worst <= tol
@@ -168,6 +160,20 @@ def test_enough_iterations_reach_the_osqp_optimum() -> None:
         assert abs(z[0] - z_star[0]) <= long_run.roundoff_lsb * lsb, (z[0], z_star[0])
         gap = cost(z, th) - cost(z_star, th)
         assert -1e-9 <= gap <= 1e-6 * max(1.0, abs(cost(z_star, th)))
+
+
+def test_the_float_reference_is_the_osqp_optimum() -> None:
+    """``mpc_design.solve_float`` (numpy only: the reference of ``metrics.json``'s
+    ``mpc_cost_gap_*``) reaches OSQP's optimum, rate box included, to OSQP's own precision."""
+    rng = random.Random(4)
+    for _ in range(50):
+        th = random_theta(rng)
+        lo, hi = np.full(SPEC.nc_steps, -SPEC.u_max_v), np.full(SPEC.nc_steps, SPEC.u_max_v)
+        du = rng.uniform(0.05, 1.0)
+        lo[0], hi[0] = max(lo[0], th[1] - du), min(hi[0], th[1] + du)
+        z, z_star = solve_float(QP, th, lo, hi), osqp_solve(th, lo, hi)
+        assert np.max(np.abs(z - z_star)) < 1e-6
+        assert cost(z, th) <= cost(z_star, th) + 1e-12
 
 
 @settings(max_examples=300, deadline=None)
