@@ -533,8 +533,9 @@ def run_plant(node: PlantNode, bus: can.BusABC, log: FrameLog, lockstep: bool,
 def _ecu_tick(node: EcuNode, bus: can.BusABC, st: LoopStats, rx_ns: int,
               wdg: TaskWatchdog | None, backlog: TxBacklog | None = None) -> None:
     """Tick, send, and record the task cost and the loop cost (``rx_ns`` of receive work +
-    tick + encode + send; time spent waiting for frames is not work and is not counted).
-    Realtime: the sends go through ``backlog`` (never wait)."""
+    tick + encode + send; time spent waiting for frames is not work and is not counted); then
+    the node's probe, if any (counted in neither). Realtime: the sends go through ``backlog``
+    (never wait)."""
     t0 = time.perf_counter_ns()
     if wdg is not None:
         wdg.enter(node.tick_count)
@@ -550,6 +551,8 @@ def _ecu_tick(node: EcuNode, bus: can.BusABC, st: LoopStats, rx_ns: int,
     st.task.add(t1 - t0)
     st.loop.add(rx_ns + time.perf_counter_ns() - t0)
     st.ticks += 1
+    if node.after_tick is not None:
+        node.after_tick()  # a bench probe (hil.targets.EcuProbe): outside the tick's timing
 
 
 def _polls(bus: can.BusABC) -> bool:

@@ -43,5 +43,7 @@ def run_loop(ecu: EcuNode, plant: PlantNode, log: FrameLog | None = None) -> int
                     if log is not None:
                         log.rx(o, k)
                     plant.on_frame(o, k)
+                if ecu.after_tick is not None:
+                    ecu.after_tick()
         plant.integrate(k)
     return n

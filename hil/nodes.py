@@ -75,6 +75,10 @@ class EcuSession:
                             ecu_stop_tick(faults), ecu_stop_tick(faults, "ecu-hang"), cfg.fd,
                             cfg.nvm_dir(target), cfg.key(), cfg.downgrades)
         self.path = Path(cfg.out) / ECU_REPORT
+        # the target's probe of the ECU's RAM (hil.targets.EcuProbe), called after each tick
+        self.probe = (target.probe.attach(self.ecu, Path(cfg.out))
+                      if target.probe is not None else None)
+        self.ecu.after_tick = self.probe
         self.after_watchdog = after_watchdog
         self.record: dict = {}
         self.wdg = TaskWatchdog(WATCHDOG_S, self._trip)
@@ -103,6 +107,8 @@ class EcuSession:
 
     def finish(self, st: LoopStats, stop: threading.Event) -> dict:
         self.wdg.close()
+        if self.probe is not None:
+            self.probe.close()
         if self.wdg.tripped_at is not None:  # a thread-mode ECU whose task returned after all
             return json.loads(self.path.read_text())
         ecu = self.ecu

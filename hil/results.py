@@ -2,7 +2,8 @@
 a realtime run ``timing.png`` (``hil.timing_plot``).
 
 The generic part (timing, bus load, COM counters, ECU state and DTCs) is the same for every
-target; the target adds its own metrics (``Target.metrics``) and draws its plot. ECU states are
+target; the target adds its own metrics (``Target.metrics``, and its probe's from the files the
+probe wrote, ``Target.probe``) and draws its plot. ECU states are
 named by the DBC's value table of the ECU's ``EcuState`` signal.
 """
 
@@ -97,6 +98,8 @@ def assemble_metrics(cfg: RunConfig, target: Target, spec: BusSpec, rundir: Path
     plant = read_report(rundir / "plant_report.json")
     values = target.ecu.params.resolve(cfg.calibration_overrides(target))
     own = target.metrics(tr, values, ecu_states(target, spec), cfg.plant_values(target))
+    if target.probe is not None:
+        own.update(target.probe.metrics(rundir, values))
     e, eloop, ploop, pp = ecu["ecu"], ecu["loop"], plant["loop"], plant["plant"]
     shadow = plant.get("shadow") or {}
     sim_s = plant["plant"]["ticks"] * TICK_S

@@ -258,14 +258,15 @@ def _failure(cfg: RunConfig, rundir: Path, stopped: bool, reason: str | None,
     return None
 
 
-def prepare_rundir(rundir: Path) -> Path:
-    """Create ``rundir`` and remove every result of an earlier run from it: a failed re-run
-    never leaves an old log or plot beside the new config."""
+def prepare_rundir(rundir: Path, extra: Sequence[str] = ()) -> Path:
+    """Create ``rundir`` and remove every result of an earlier run from it (``extra``: the
+    target's own, ``Target.result_files``): a failed re-run never leaves an old log or plot
+    beside the new config."""
     try:
         rundir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise RunError(f"cannot use output directory {rundir}: {exc.strerror or exc}") from None
-    for name in STALE_RESULTS:
+    for name in (*STALE_RESULTS, *extra):
         path = rundir / name
         try:
             if path.is_dir() and not path.is_symlink():
@@ -288,7 +289,7 @@ def _read(path: Path) -> dict | None:
 def run(cfg: RunConfig, announce: bool = False) -> dict:
     """Run one scenario; ``announce`` prints the bus (and any physical-bus note) to stderr."""
     target, setpoints, spec = validate(cfg)
-    rundir = prepare_rundir(Path(cfg.out))
+    rundir = prepare_rundir(Path(cfg.out), target.result_files)
     try:
         check_bus_is_ours(cfg)
     except TransportError as exc:

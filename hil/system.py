@@ -270,7 +270,7 @@ def run_system(sc: SystemConfig, announce: bool = False) -> dict:
     rundir = prepare_rundir(Path(sc.out))
     (rundir / SYSTEM_CONFIG).unlink(missing_ok=True)
     for cfg in cfgs:
-        prepare_rundir(Path(cfg.out))
+        prepare_rundir(Path(cfg.out), cfg.get_target().result_files)
     try:
         check_bus_is_ours(cfgs[0])
     except TransportError as exc:

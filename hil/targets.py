@@ -19,10 +19,10 @@ import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from canlayer.dbc import BENCH_DBC, BusSpec, dbc_path
-from firmware.node import EcuDefinition
+from firmware.node import EcuDefinition, EcuNode
 from plant_emulator.faults import GENERIC_FAULTS
 from plant_emulator.node import PlantDefinition
 from plant_emulator.trace import Trace
@@ -59,6 +59,30 @@ class ProfileOption:
     help: str
 
 
+class Probe(Protocol):
+    """What a probe attached to a run's ECU does: it is called after each ECU tick, outside
+    the firmware's tick and its timing (``hil.drivers``), and closed when the ECU's loop
+    ends."""
+
+    def __call__(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class EcuProbe:
+    """A target's record of its ECU's internals beside the frames (the bench reads the RAM,
+    as a debugger would; the firmware is not changed for it): ``attach(node, rundir)`` builds
+    the probe of a run's ECU (None: nothing to record for this calibration), which writes
+    ``files`` into the run folder (removed before a run, like every result); ``metrics(rundir,
+    values)`` reads them into ``metrics.json`` (``values``: the resolved calibration), with the
+    same keys when there is nothing to read."""
+
+    files: tuple[str, ...]
+    attach: Callable[[EcuNode, Path], Probe | None]
+    metrics: Callable[[Path, Mapping[str, Any]], dict]
+
+
 @dataclass(frozen=True)
 class Target:
     """Everything ``hil run`` needs about one target (see the module docstring).
@@ -73,7 +97,8 @@ class Target:
     calibration, e.g. the winch's set-point delay). The trace is a
     :class:`~plant_emulator.trace.Trace`: both read it with ``trace.chunks(columns)``, so that
     the runner's memory does not grow with the run's length (``trace[name]``, a whole column,
-    is for tests and tools).
+    is for tests and tools). ``probe``: what the run records from the ECU's RAM beside the
+    frames (:class:`EcuProbe`; None: nothing).
     """
 
     name: str
@@ -91,11 +116,17 @@ class Target:
     key_metrics: tuple[str, ...] = ()
     options: tuple[TargetOption, ...] = field(default_factory=tuple)
     profile_options: tuple[ProfileOption, ...] = field(default_factory=tuple)
+    probe: EcuProbe | None = None
 
     def option_values(self, values: Mapping[str, Any]) -> dict[str, str]:
         """What each target option is in the resolved calibration ``values`` (an explicit
         ``--set`` of its parameter included), e.g. ``{"compensation": "coulomb"}``."""
         return {o.name: o.choices[int(values[o.param])] for o in self.options}
+
+    @property
+    def result_files(self) -> tuple[str, ...]:
+        """The run folder's files of this target beyond the platform's (its probe's)."""
+        return self.probe.files if self.probe is not None else ()
 
     def dbc_paths(self, sharing: Sequence[Target] = ()) -> list[Path]:
         """The DBC files of the bus: this target's, those of the targets ``sharing`` it (``hil
