@@ -1,13 +1,15 @@
 """The ``winch`` target: proportional-valve winch ECU and plant for active heave compensation
 (seed: proportional-valve-winch-heave-mpc). The bench side: heave references
-(``profiles.py``), metrics (``metrics.py``), plot (``plot.py``), the paper's characterization
-experiments (``characterize.py``)."""
+(``profiles.py``), metrics (``metrics.py``), the MPC's solves against a float reference
+(``mpc_check.py``), plot (``plot.py``), the paper's characterization experiments
+(``characterize.py``)."""
 
 from __future__ import annotations
 
 from firmware.winch import ECU
 from hil.targets import ProfileOption, Target
 from hil.winch.metrics import winch_metrics
+from hil.winch.mpc_check import PROBE as MPC_PROBE
 from hil.winch.profiles import CSV_HEADER, PROFILES, csv_setpoints, profile_setpoints
 from plant_emulator.winch import PLANT
 
@@ -39,4 +41,5 @@ TARGET = Target(
         ProfileOption("hs", "hs_m", "jonswap: significant wave height Hs, m (default 2)"),
         ProfileOption("tp", "tp_s", "jonswap: peak period Tp, s (default 9)"),
     ),
+    probe=MPC_PROBE,  # the MPC's solves against a float reference (hil.winch.mpc_check)
 )

@@ -27,6 +27,9 @@ was the end of its records: ours runs to the end of the run).
   ECU's corrected voltage, the dead band skipped and before the dither) and
   ``speed_rps`` averaged over bins of ticks (at most ``HYST_MAX_SAMPLES`` bins).
 
+The MPC's solver keys (``mpc_iters``, ``mpc_solves``, ``mpc_cost_gap_rel_*``, ...) come from
+the solves the ECU's probe recorded, not from the trace: ``hil.winch.mpc_check``.
+
 Values that cannot be computed (no evaluated tick) are None. The paper's results are
 ``PAPER_PID_STD_CM`` and ``PAPER_MPC_STD_CM`` (experimental, Table II / section V), to print
 beside ours.
