@@ -13,7 +13,12 @@
 * a realtime run of the ``sine`` profile: deadline misses (ECU, plant), period jitter and
   wake-up latency of both, the realtime factor (should be ~1), with the real-time means
   (``--rt auto``: ``realtime``) and without them (``--rt off``: ``realtime_rt_off``); ``--rt``
-  of ``hil bench`` picks one or both (default).
+  of ``hil bench`` picks one or both (default);
+* the winch's firmware tick with the PID and with the MPC (``winch_tick_us``,
+  :func:`winch_tick_cost`): in this process, a real ``WinchApp`` on the winch's bus with the
+  plant's real frames (``hil.inprocess``, the ``testcase`` heave), ``executive.tick()`` timed
+  (``hil.tickcost``) on the ticks in RUN. The MPC's ticks that ran a solve (one in ten) are
+  apart from the rest. ``hil bench --only winch-tick`` runs this part alone, in seconds.
 
 The project's targets are reported with a ``met`` flag each, never asserted: a slow or loaded
 machine is a fact to record, not an error. Each bench run uses its own channel
@@ -31,8 +36,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from canlayer.framelog import FrameLog
+from firmware.common.states import STATE_RUN
 from hil.config import RunConfig
 from hil.runner import run
+from hil.tickcost import TickTimer, quantiles
 
 # issue 7's targets, on this 2-core host
 TARGET_LOCKSTEP_RT_FACTOR = 15.0  # lockstep, unix transport, two processes
@@ -42,7 +49,10 @@ TARGET_ADAPT_LOCKSTEP_RT_FACTOR = 5.0  # issue 8: lockstep on unix with the adap
 TARGET_TASK_1MS_MEDIAN_US = 50.0  # 5 % of the period
 TARGET_RT_P99_JITTER_US = 100.0
 TARGET_RT_MAX_JITTER_US = 500.0
+TARGET_WINCH_SOLVE_TICK_P99_US = 1000.0  # a tick that solves must end within its 1 ms period
 BREAKDOWN_S = 2.0  # simulated seconds of the in-process breakdown
+WINCH_TICK_S = 10.0  # simulated seconds of the winch's tick cost, per controller
+BENCH_ONLY = ("all", "winch-tick")
 
 
 def _log(text: str) -> None:
@@ -101,10 +111,65 @@ def _bench_run(profile: str, mode: str, duration_s: float, channel: str, out: st
     return metrics, report
 
 
+def winch_tick_cost(duration_s: float = WINCH_TICK_S, profile: str = "testcase") -> dict:
+    """The winch ECU's firmware tick (``executive.tick()``, us) with the PID and with the MPC:
+    ``duration_s`` of ``profile`` each, in one thread with the plant and no bus
+    (``hil.inprocess``: the plant's frames, the ECU's COM), the ticks in RUN only.
+    ``{"pid": {median, p99, max, mean, ticks}, "mpc": {median, p99, max (the ticks without a
+    solve), solve_tick_median, solve_tick_p99, solve_tick_max, solves, mean (every tick, solves
+    included: the CPU share), ticks}}``."""
+    from hil.inprocess import build, run_loop
+    from hil.targets import get_target
+    from hil.winch.mpc_check import SolveWatch
+
+    target = get_target("winch")
+    out: dict = {"profile": profile, "simulated_s": duration_s}
+    for controller in ("pid", "mpc"):
+        _log(f"winch tick cost: {controller}, {duration_s:g} s of {profile} in one thread")
+        ecu, plant = build(target, profile, duration_s,
+                           overrides={"winch_controller": controller})
+        solved = SolveWatch()
+
+        def bucket(ecu=ecu, solved=solved) -> str | None:  # type: ignore[no-untyped-def]
+            app = ecu.app
+            solve = solved(app)
+            if app.ecu_state != STATE_RUN:
+                return None
+            return "solve" if solve else "tick"
+
+        with TickTimer(ecu.executive, "tick", bucket) as timer:
+            run_loop(ecu, plant)
+        ticks = timer.us.get("tick", [])
+        solves = timer.us.get("solve", [])
+        q = quantiles(ticks)
+        rec = {"median": q["median"], "p99": q["p99"], "max": q["max"],
+               "mean": quantiles(ticks + solves)["mean"], "ticks": len(ticks) + len(solves)}
+        if controller == "mpc":
+            qs = quantiles(solves)
+            rec.update({"solve_tick_median": qs["median"], "solve_tick_p99": qs["p99"],
+                        "solve_tick_max": qs["max"], "solves": qs["n"]})
+        out[controller] = rec
+    return out
+
+
+def _winch_target(winch: dict) -> dict:
+    return _target(f"<= {TARGET_WINCH_SOLVE_TICK_P99_US:g} (the winch's 1 ms tick with an MPC "
+                   "solve, in-process)", winch["mpc"]["solve_tick_p99"],
+                   lambda v: v <= TARGET_WINCH_SOLVE_TICK_P99_US)
+
+
 def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
-              out: str = "out/bench", rt: str = "both") -> dict:
+              out: str = "out/bench", rt: str = "both", only: str = "all",
+              winch_duration_s: float = WINCH_TICK_S) -> dict:
     """Run the lockstep and the realtime benchmark (``rt``: with the real-time means, without
-    them, or both); returns a JSON-ready dict."""
+    them, or both) and the winch's tick cost (``winch_duration_s`` per controller); ``only=
+    "winch-tick"`` runs the last alone. Returns a JSON-ready dict."""
+    if only == "winch-tick":
+        machine_before = _machine()
+        winch = winch_tick_cost(winch_duration_s)
+        return {"winch_tick_us": winch,
+                "machine": {**machine_before, "load_average_after": _loadavg()},
+                "targets": {"winch_mpc_solve_tick_p99_us": _winch_target(winch)}}
     channel = f"bench-{os.getpid()}"
     machine_before = _machine()
     ls, ls_report = _bench_run("track", "lockstep", duration_s, f"{channel}-ls",
@@ -119,6 +184,7 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
         _, adapt[name] = _bench_run("track", "lockstep", duration_s, f"{channel}-{name}",
                                     f"{out}/lockstep_{name}", ("task_1ms_p99_us",), sets=sets)
     breakdown = _breakdown(ls, lv)
+    winch = winch_tick_cost(winch_duration_s)
     realtime = {}
     for mode in BENCH_RT[rt]:
         name = "realtime" if mode == "auto" else f"realtime_rt_{mode}"
@@ -146,6 +212,7 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
             adapt["adaptive"].get("realtime_factor"),
             lambda v: v >= TARGET_ADAPT_LOCKSTEP_RT_FACTOR),
     }
+    targets["winch_mpc_solve_tick_p99_us"] = _winch_target(winch)
     if "realtime" in realtime:
         r = realtime["realtime"]
         targets["realtime_deadline_misses_ecu"] = _target("== 0", r.get("deadline_misses_ecu"),
@@ -162,6 +229,7 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
         "lockstep_estimator_off": adapt["estimator_off"],
         "lockstep_adaptive": adapt["adaptive"],
         "breakdown": breakdown,
+        "winch_tick_us": winch,
         **realtime,
         "machine": {**machine_before, "load_average_after": _loadavg()},
         "targets": targets,

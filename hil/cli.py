@@ -498,6 +498,11 @@ def _main(argv: list[str] | None) -> int:
     b.add_argument("--rt", default="both", choices=("both", "auto", "off"),
                    help="realtime run with the real-time means (auto), without (off), or "
                         "one of each (both, default)")
+    b.add_argument("--only", default="all", choices=("all", "winch-tick"),
+                   help="winch-tick: only the winch's firmware tick, PID against MPC, in this "
+                        "process (seconds); all: every part (default)")
+    b.add_argument("--winch-duration", type=float, default=10.0,
+                   help="simulated s of the winch's tick cost, per controller")
     bd = sub.add_parser("bound", help="time-optimal 10-90 %% rise time of a throttle step")
     bd.add_argument("--from-pct", type=float, default=10.0)
     bd.add_argument("--to-pct", type=float, default=80.0)
@@ -567,13 +572,14 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         from hil.config import MAX_DURATION_S, RunError
 
         for flag, value in (("--duration", args.duration),
-                            ("--realtime-duration", args.realtime_duration)):
+                            ("--realtime-duration", args.realtime_duration),
+                            ("--winch-duration", args.winch_duration)):
             if not 0 < value <= MAX_DURATION_S:
                 raise RunError(f"bad {flag} {value!r}: seconds > 0 and at most "
                                f"{MAX_DURATION_S} expected")
 
-        print(json.dumps(run_bench(args.duration, args.realtime_duration, args.out, args.rt),
-                         indent=2))
+        print(json.dumps(run_bench(args.duration, args.realtime_duration, args.out, args.rt,
+                                   args.only, args.winch_duration), indent=2))
         return 0
     if args.cmd == "bound":
         from hil.config import RunError

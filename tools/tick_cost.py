@@ -3,7 +3,8 @@ bench (``tests/ecubench.py``), the throttle in RUN, four ways: an ECU without a 
 with a silent channel, one a tester fuzzes with a request every few ticks
 (``tests/platform/test_uds_fuzz.py``'s generator) in the default session, and one on the secured
 bus (SecOC: every received frame verified, every sent one secured; no UDS channel). Prints
-median, p99 and max per case.
+median, p99 and max per case (the timing: ``hil.tickcost``, which ``hil bench`` uses for the
+winch's tick too).
 
     python tools/tick_cost.py [--ticks N]
 
@@ -14,10 +15,8 @@ from __future__ import annotations
 
 import argparse
 import random
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -29,26 +28,16 @@ from udsbench import UdsTester, ecu_with_nvm  # noqa: E402
 
 from firmware.etb import ECU  # noqa: E402
 from firmware.node import make_ecu  # noqa: E402
+from hil.tickcost import ALL, TickTimer, quantiles  # noqa: E402
 
 
 def _measure(bench: EcuBench, n: int, tester: UdsTester | None, seed: int) -> list[float]:
     """Microseconds of each ``node.tick()`` (the bench's frame building outside the timing)."""
     rng = random.Random(seed)
-    node = bench.node
-    real_tick = node.tick
-    out: list[float] = []
-
-    def timed() -> list:  # type: ignore[type-arg]
-        t0 = time.perf_counter_ns()
-        frames = real_tick()
-        out.append((time.perf_counter_ns() - t0) / 1000)
-        return frames
-
-    node.tick = timed  # type: ignore[method-assign]
-    try:
+    with TickTimer(bench.node, "tick") as timer:
         bench.to_run()
-        out.clear()
-        while len(out) < n:
+        timer.clear()
+        while timer.count < n:
             if tester is not None and rng.random() < 0.3:
                 req = mutate(rng, rng.choice(VALID))
                 if allowed(req, anything=False):
@@ -56,9 +45,7 @@ def _measure(bench: EcuBench, n: int, tester: UdsTester | None, seed: int) -> li
             bench.step(30.0)
             if tester is not None:
                 tester.ticks += 1
-    finally:
-        node.tick = real_tick  # type: ignore[method-assign]
-    return out
+    return timer.us[ALL]
 
 
 def main(argv: list[str]) -> int:
@@ -77,10 +64,9 @@ def main(argv: list[str]) -> int:
     for name, (node, fuzz, secoc) in cases.items():
         bench = EcuBench(node=node, secoc=secoc)
         tester = UdsTester(node, step=lambda b=bench: b.step(30.0)) if fuzz else None
-        us = sorted(_measure(bench, args.ticks, tester, 1))
-        p99 = us[int(0.99 * (len(us) - 1))]
-        print(f"{name:28s} tick median {statistics.median(us):6.1f} us, p99 {p99:6.1f} us, "
-              f"max {us[-1]:7.1f} us ({len(us)} ticks"
+        q = quantiles(_measure(bench, args.ticks, tester, 1))
+        print(f"{name:28s} tick median {q['median']:6.1f} us, p99 {q['p99']:6.1f} us, "
+              f"max {q['max']:7.1f} us ({q['n']} ticks"
               + (f", {node.diag.requests} requests)" if fuzz else ")"))
     return 0
 

@@ -264,6 +264,9 @@ CASES = [
     Case("bound-duty-zero", ("bound", "--duty-max", "0"), "--duty-max"),
     Case("bound-duty-nan", ("bound", "--duty-max", "nan"), "--duty-max"),
     Case("bench-zero-duration", ("bench", "--duration", "0"), "--duration"),
+    Case("bench-zero-winch-duration", ("bench", "--only", "winch-tick", "--winch-duration", "0"),
+         "--winch-duration"),
+    Case("bench-unknown-part", ("bench", "--only", "throttle"), "throttle"),
     # --- flashing: the run's --flash, --key, --nvm; hil ecu, hil flash, hil diag
     Case("flash-no-at", _run("--flash", "img.bin"), "IMAGE@SECONDS"),
     Case("flash-bad-time", _run("--flash", "img.bin@soon"), "IMAGE@SECONDS"),

@@ -124,7 +124,7 @@ def test_bench_prints_one_json_with_every_part_and_its_targets(tmp_path: Path) -
     the load before and after, and each target with its value and a ``met`` flag (never
     asserted: a loaded host is a fact to record). Short runs: this checks the shape, not speed."""
     r = hil("bench", "--duration", "0.5", "--realtime-duration", "0.5", "--rt", "off", "--out",
-            str(tmp_path / "b"), env=_env(tmp_path), timeout=600)
+            str(tmp_path / "b"), "--winch-duration", "0.2", env=_env(tmp_path), timeout=600)
     assert r.returncode == 0, r.stderr
     b = json.loads(r.stdout)
     assert b["lockstep"]["transport"] == "unixcan"
@@ -142,10 +142,26 @@ def test_bench_prints_one_json_with_every_part_and_its_targets(tmp_path: Path) -
     assert b["breakdown"]["virtual_us_per_tick"] == pytest.approx(
         1000 / b["lockstep_virtual"]["realtime_factor"], rel=0.01)
     assert "realtime_rt_off" in b and "realtime" not in b
+    assert b["winch_tick_us"]["pid"]["ticks"] > 0 and b["winch_tick_us"]["mpc"]["solves"] > 0
+    assert "winch_mpc_solve_tick_p99_us" in b["targets"]
     assert b["realtime_rt_off"]["rt_means"] is not None
     assert len(b["machine"]["load_average"]) == 3 and len(b["machine"]["load_average_after"]) == 3
     for t in b["targets"].values():
         assert isinstance(t["met"], bool) and "target" in t
+
+
+def test_bench_only_winch_tick_runs_that_part_alone(tmp_path: Path) -> None:
+    """``hil bench --only winch-tick``: the winch's tick cost, PID and MPC, and its target;
+    no run of the other parts (no output folder)."""
+    r = hil("bench", "--only", "winch-tick", "--winch-duration", "0.2", "--out",
+            str(tmp_path / "b"), env=_env(tmp_path))
+    assert r.returncode == 0, r.stderr
+    b = json.loads(r.stdout)
+    assert set(b) == {"winch_tick_us", "machine", "targets"}
+    w = b["winch_tick_us"]
+    assert w["pid"]["median"] > 0 and w["mpc"]["solve_tick_median"] > 0
+    assert set(b["targets"]) == {"winch_mpc_solve_tick_p99_us"}
+    assert not (tmp_path / "b").exists()
 
 
 @pytest.mark.parametrize("plot", [True, False])
