@@ -29,6 +29,9 @@ was the end of its records: ours runs to the end of the run).
 
 * The heave prediction's error (``hil.winch.predict_metrics``): ``predict_err_*``.
 
+The MPC's solver keys (``mpc_iters``, ``mpc_solves``, ``mpc_cost_gap_rel_*``, ...) come from
+the solves the ECU's probe recorded, not from the trace: ``hil.winch.mpc_check``.
+
 Values that cannot be computed (no evaluated tick) are None. The paper's results are
 ``PAPER_PID_STD_CM`` and ``PAPER_MPC_STD_CM`` (experimental, Table II / section V), to print
 beside ours.
