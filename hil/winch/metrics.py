@@ -26,7 +26,6 @@ was the end of its records: ours runs to the end of the run).
   voltage ramp (``characterize``), else None: :func:`hysteresis_width_v` on ``corr_v`` (the
   ECU's corrected voltage, the dead band skipped and before the dither) and
   ``speed_rps`` averaged over bins of ticks (at most ``HYST_MAX_SAMPLES`` bins).
-
 * The heave prediction's error (``hil.winch.predict_metrics``): ``predict_err_*``.
 
 The MPC's solver keys (``mpc_iters``, ``mpc_solves``, ``mpc_cost_gap_rel_*``, ...) come from
