@@ -29,6 +29,13 @@ GOLDENS: dict[str, tuple[str, dict]] = {
     # (tests/winch/test_winch_runs.py)
     "winch": ("winch_testcase_seed0.log",
               dict(target="winch", profile="testcase", duration_s=2.0, seed=0)),
+    # the winch MPC with the heave prediction in its preview, the predictor's window shrunk
+    # (16 samples 100 ms apart) so that its FFT, estimator and table all run within 2 s
+    "winch_mpc": ("winch_mpc_testcase_seed0.log",
+                  dict(target="winch", profile="testcase", duration_s=2.0, seed=0,
+                       sets={"winch_controller": "mpc", "predict_preview": "1",
+                             "predict_fft_points": "16", "predict_fft_spacing_ms": "100",
+                             "predict_min_window_s": "0.4"})),
 }
 
 # name -> (file, SystemConfig keywords): both ECUs and their plants on one CAN FD bus

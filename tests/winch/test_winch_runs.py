@@ -139,12 +139,13 @@ def test_load_step_is_a_disturbance_the_pid_rejects(tmp_path: Path) -> None:
     assert extra[15_000:].max() < 0.2  # ... and is rejected
 
 
-def test_golden_trace(tmp_path: Path) -> None:
-    """Regenerate on purpose only: python tools/regen_golden.py winch (and say why in the
-    commit)."""
+@pytest.mark.parametrize("name", ["winch", "winch_mpc"])
+def test_golden_trace(tmp_path: Path, name: str) -> None:
+    """Regenerate on purpose only: python tools/regen_golden.py NAME (and say why in the
+    commit). ``winch_mpc`` runs the MPC with the heave prediction in its preview."""
     from tools.regen_golden import GOLDEN_DIR, GOLDENS
 
-    file, kw = GOLDENS["winch"]
+    file, kw = GOLDENS[name]
     run(RunConfig(transport="virtual", out=str(tmp_path / "g"), plot=False, **kw))
 
     def payloads(p: Path) -> list[tuple[str, str]]:
