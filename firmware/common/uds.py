@@ -16,8 +16,10 @@ application's safe state, the reset, the DTC memory, the identifiers, and the fl
 
 Timing, all in ticks (no clock): a request is answered in the tick after it is complete (P2 is
 50 ms); the erase takes ``ERASE_MS`` and is answered at once with 0x78 (response pending),
-repeated every ``PENDING_EVERY_MS``, then the final answer; a request during it gets 0x21
-(busyRepeatRequest). A non-default session without a request for ``S3_MS`` drops to the
+repeated every ``PENDING_EVERY_MS``, then the final answer; the dependency check (0xFF01,
+which verifies the whole image) is answered with 0x78 at once too and runs in the next tick,
+so that a slow CPU's check never lets the tester's P2 expire; a request during either gets
+0x21 (busyRepeatRequest). A non-default session without a request for ``S3_MS`` drops to the
 default session (leaving the programming session resets the ECU). A reset requested by 0x11
 happens once its positive response is on the bus.
 
@@ -129,6 +131,7 @@ class UdsServer:
     attempts: U8
     lockout_left_ticks: I32
     busy_left_ticks: I32
+    busy_rid: I32
     pending_left_ticks: I32
     seed: U32
     seed_state: U32
@@ -148,7 +151,8 @@ class UdsServer:
         self.seed = 0  # the seed handed out and not yet answered (0: none)
         self.attempts = 0
         self.lockout_left_ticks = 0
-        self.busy_left_ticks = 0  # the erase in progress
+        self.busy_left_ticks = 0  # the long routine in progress (erase or dependency check)
+        self.busy_rid = 0  # ... which one
         self.pending_left_ticks = 0  # until the next 0x78
         self.erased = False  # the inactive bank was erased in this programming session
         self.downloading = False  # between an accepted 0x34 and its 0x37
@@ -199,6 +203,9 @@ class UdsServer:
 
     def _busy_tick(self) -> None:
         self.busy_left_ticks -= 1
+        if self.busy_left_ticks == 0 and self.busy_rid == d.RID_CHECK_DEPENDENCIES:
+            self._answer(self._check_dependencies())
+            return
         if self.busy_left_ticks == 0:
             try:
                 self.port.erase()
@@ -442,6 +449,7 @@ class UdsServer:
             self._need(req, 4)
             self.downloading = self.downloaded = self.erased = False
             self.busy_left_ticks = d.ERASE_MS
+            self.busy_rid = rid
             self.pending_left_ticks = d.PENDING_EVERY_MS
             return bytes((NEGATIVE, 0x31, NRC_PENDING))
         if rid == d.RID_CHECK_MEMORY:
@@ -454,13 +462,21 @@ class UdsServer:
         if not self.downloaded:
             raise Refused(NRC_REQUEST_SEQUENCE_ERROR)
         self.downloaded = self.erased = False  # a verdict either way: erase before the next
+        self.busy_left_ticks = 1  # the check runs in the next tick, after this 0x78
+        self.busy_rid = rid
+        self.pending_left_ticks = d.PENDING_EVERY_MS
+        return bytes((NEGATIVE, 0x31, NRC_PENDING))
+
+    def _check_dependencies(self) -> bytes:
+        """The dependency check's final answer: the image committed, or why not."""
         refused = self.port.commit()
         if refused is not None:
             nrc, reason = refused
             self.programming_error = bytes((nrc,)) + reason.encode("ascii", "replace")[:200]
-            raise Refused(nrc)
+            self.negative += 1
+            return bytes((NEGATIVE, 0x31, nrc))
         self.programming_error = b"\x00"
-        return head + bytes((d.ROUTINE_OK,))
+        return bytes((0x71, 0x01)) + _be(d.RID_CHECK_DEPENDENCIES, 2) + bytes((d.ROUTINE_OK,))
 
     # ------------------------------------------------------------------ 0x34, 0x36, 0x37
     def _request_download(self, req: bytes) -> bytes | None:

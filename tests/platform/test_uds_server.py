@@ -178,7 +178,10 @@ def test_download_refusals(tester: UdsTester) -> None:
     assert nrc(tester.ask(b"\x37")) == 0x24  # not all data yet
     assert tester.ask(b"\x36\x02" + image[256:]) == b"\x76\x02"
     assert tester.ask(b"\x37") == b"\x77"
-    assert tester.ask(b"\x31\x01\xff\x01") == b"\x71\x01\xff\x01\x00"
+    # the dependency check verifies the whole image: 0x78 at once, the verdict a tick later
+    assert tester.ask(b"\x31\x01\xff\x01", pending=True) == b"\x7f\x31\x78"
+    tester.tick(1)
+    assert tester.answers[-1] == b"\x71\x01\xff\x01\x00"
 
 
 @pytest.mark.parametrize(("what", "make", "code", "reason"), [
