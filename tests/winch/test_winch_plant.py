@@ -259,8 +259,23 @@ def _raw_range(spec: BusSpec, message: str, signal: str) -> tuple[int, int]:
 
 
 def test_bench_trace_columns_are_the_specs() -> None:
-    assert TRACE_COLUMNS[0] == "heave_m" and TRACE_COLUMNS[-1] == "spool_stuck"
-    assert len(TRACE_COLUMNS) == 19 and WinchBench.trace_columns is TRACE_COLUMNS
+    assert TRACE_COLUMNS[0] == "heave_m" and TRACE_COLUMNS[-1] == "pred_rx"
+    assert len(TRACE_COLUMNS) == 22 and WinchBench.trace_columns is TRACE_COLUMNS
+
+
+def test_the_trace_holds_the_ecus_valid_predictions_and_marks_their_ticks(spec: BusSpec) -> None:
+    rig = Rig(spec, np.zeros(6))
+    q11 = 2048
+    rig.tick(valve_v=5.7)
+    rig.tick(valve_v=5.7, WINCH_PREDICT={"PredictHeaveMid": q11 // 2, "PredictHeaveEnd": q11,
+                                         "PredictValid": 1})
+    rig.tick(valve_v=5.7)
+    rig.tick(valve_v=5.7, WINCH_PREDICT={"PredictHeaveMid": 7, "PredictHeaveEnd": 9,
+                                         "PredictValid": 0})  # not valid: not taken
+    tr = rig.trace()
+    assert list(tr["pred_rx"][:4]) == [0.0, 1.0, 0.0, 0.0]
+    assert list(tr["pred_mid_m"][:4]) == [0.0, 0.5, 0.5, 0.5]
+    assert list(tr["pred_end_m"][:4]) == [0.0, 1.0, 1.0, 1.0]
 
 
 def test_bench_frames_carry_raw_values_in_range(spec: BusSpec) -> None:
