@@ -18,7 +18,11 @@
   :func:`winch_tick_cost`): in this process, a real ``WinchApp`` on the winch's bus with the
   plant's real frames (``hil.inprocess``, the ``testcase`` heave), ``executive.tick()`` timed
   (``hil.tickcost``) on the ticks in RUN. The MPC's ticks that ran a solve (one in ten) are
-  apart from the rest. ``hil bench --only winch-tick`` runs this part alone, in seconds.
+  apart from the rest. ``hil bench --only winch-tick`` runs this part alone, in seconds;
+* the winch in real time, PID against MPC (``winch_realtime``: the test case for the realtime
+  duration with each controller, the real-time means on, ECU deadline misses and jitter side
+  by side, the MPC's solve and its heave prediction included); ``hil bench --only
+  winch-realtime`` runs this part alone.
 
 The project's targets are reported with a ``met`` flag each, never asserted: a slow or loaded
 machine is a fact to record, not an error. Each bench run uses its own channel
@@ -36,6 +40,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from canlayer.framelog import FrameLog
+from firmware.common.executive import TASK_100MS_DIV
 from firmware.common.states import STATE_RUN
 from hil.config import RunConfig
 from hil.runner import run
@@ -51,8 +56,9 @@ TARGET_RT_P99_JITTER_US = 100.0
 TARGET_RT_MAX_JITTER_US = 500.0
 TARGET_WINCH_SOLVE_TICK_P99_US = 1000.0  # a tick that solves must end within its 1 ms period
 BREAKDOWN_S = 2.0  # simulated seconds of the in-process breakdown
-WINCH_TICK_S = 10.0  # simulated seconds of the winch's tick cost, per controller
-BENCH_ONLY = ("all", "winch-tick")
+WINCH_TICK_S = 30.0  # simulated seconds of the winch's tick cost, per controller (the heave
+# prediction's first transform is at 12.8 s: its ticks are in the last 17 s)
+BENCH_ONLY = ("all", "winch-tick", "winch-realtime")
 
 
 def _log(text: str) -> None:
@@ -92,13 +98,15 @@ BENCH_RT = {"both": ("auto", "off"), "auto": ("auto",), "off": ("off",)}
 
 def _bench_run(profile: str, mode: str, duration_s: float, channel: str, out: str,
                keys: tuple[str, ...], rt: str = "auto", transport: str = "unix",
-               sets: dict[str, str] | None = None) -> tuple[dict, dict]:
+               sets: dict[str, str] | None = None, target: str = "etb") -> tuple[dict, dict]:
     """One bench run (``sets``: calibration values, as ``--set``); returns (all metrics, the
     reported subset)."""
-    _log(f"{mode}, profile {profile}, {duration_s:g} s simulated, {transport} transport "
+    _log(f"{target} {mode}, profile {profile}, {duration_s:g} s simulated, {transport} "
+         "transport "
          f"({channel})" + ("" if mode == "lockstep" else f", --rt {rt}")
          + "".join(f", {k}={v}" for k, v in (sets or {}).items()))
-    cfg = RunConfig(profile=profile, duration_s=duration_s, mode=mode, transport=transport,
+    cfg = RunConfig(target=target, profile=profile, duration_s=duration_s, mode=mode,
+                    transport=transport,
                     channel=channel, out=out, plot=False, rt=rt, sets=dict(sets or {}))
     t0 = time.monotonic()
     metrics = run(cfg)
@@ -117,7 +125,8 @@ def winch_tick_cost(duration_s: float = WINCH_TICK_S, profile: str = "testcase")
     (``hil.inprocess``: the plant's frames, the ECU's COM), the ticks in RUN only.
     ``{"pid": {median, p99, max, mean, ticks}, "mpc": {median, p99, max (the ticks without a
     solve), solve_tick_median, solve_tick_p99, solve_tick_max, solves, mean (every tick, solves
-    included: the CPU share), ticks}}``."""
+    included: the CPU share), ticks, and for the ticks whose 100 ms task ran the heave prediction
+    predict_tick_* (without a solve) and solve_predict_tick_* (with one)}}``."""
     from hil.inprocess import build, run_loop
     from hil.targets import get_target
     from hil.winch.mpc_check import SolveWatch
@@ -135,21 +144,52 @@ def winch_tick_cost(duration_s: float = WINCH_TICK_S, profile: str = "testcase")
             solve = solved(app)
             if app.ecu_state != STATE_RUN:
                 return None
-            return "solve" if solve else "tick"
+            # the tick just run was tick_count - 1: its 100 ms task ran the heave prediction
+            predict = (app.cal.predict.enable and app.s_pred.ready
+                       and (ecu.executive.tick_count - 1) % TASK_100MS_DIV == 0)
+            return {(True, True): "solve+predict", (True, False): "solve",
+                    (False, True): "predict"}.get((bool(solve), bool(predict)), "tick")
 
         with TickTimer(ecu.executive, "tick", bucket) as timer:
             run_loop(ecu, plant)
         ticks = timer.us.get("tick", [])
-        solves = timer.us.get("solve", [])
+        every = [us for b in timer.us.values() for us in b]
         q = quantiles(ticks)
         rec = {"median": q["median"], "p99": q["p99"], "max": q["max"],
-               "mean": quantiles(ticks + solves)["mean"], "ticks": len(ticks) + len(solves)}
+               "mean": quantiles(every)["mean"], "ticks": len(every)}
         if controller == "mpc":
+            solves = timer.us.get("solve", []) + timer.us.get("solve+predict", [])
             qs = quantiles(solves)
             rec.update({"solve_tick_median": qs["median"], "solve_tick_p99": qs["p99"],
                         "solve_tick_max": qs["max"], "solves": qs["n"]})
+            for name, key in (("predict", "predict_tick"), ("solve+predict",
+                                                            "solve_predict_tick")):
+                qp = quantiles(timer.us.get(name, []))
+                rec.update({f"{key}_median": qp["median"], f"{key}_p99": qp["p99"],
+                            f"{key}_max": qp["max"], f"{key}s": qp["n"]})
         out[controller] = rec
     return out
+
+
+def winch_realtime(duration_s: float, channel: str, out: str) -> dict:
+    """The winch in real time with the PID, then with the MPC (its solve every 10 ms and its
+    heave prediction in the 100 ms task), the real-time means on: each run's misses and
+    jitter, and ``mpc_misses_le_pid`` (the issue's condition; one pair on a shared host, so
+    the load before and after is in ``machine``)."""
+    rec: dict = {}
+    for controller in ("pid", "mpc"):
+        _, rec[controller] = _bench_run("testcase", "realtime", duration_s,
+                                        f"{channel}-winch-{controller}",
+                                        f"{out}/winch_realtime_{controller}", _REALTIME_KEYS,
+                                        sets={"winch_controller": controller}, target="winch")
+    pid, mpc = (rec[c].get("deadline_misses_ecu") for c in ("pid", "mpc"))
+    rec["mpc_misses_le_pid"] = None if pid is None or mpc is None else mpc <= pid
+    return rec
+
+
+def _misses_target(wrt: dict) -> dict:
+    return _target("the MPC's ECU deadline misses <= the PID's", wrt["mpc_misses_le_pid"],
+                   lambda v: bool(v))
 
 
 def _winch_target(winch: dict) -> dict:
@@ -164,6 +204,12 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
     """Run the lockstep and the realtime benchmark (``rt``: with the real-time means, without
     them, or both) and the winch's tick cost (``winch_duration_s`` per controller); ``only=
     "winch-tick"`` runs the last alone. Returns a JSON-ready dict."""
+    if only == "winch-realtime":
+        machine_before = _machine()
+        wrt = winch_realtime(realtime_duration_s, f"bench-{os.getpid()}", out)
+        return {"winch_realtime": wrt,
+                "machine": {**machine_before, "load_average_after": _loadavg()},
+                "targets": {"winch_realtime_mpc_misses_le_pid": _misses_target(wrt)}}
     if only == "winch-tick":
         machine_before = _machine()
         winch = winch_tick_cost(winch_duration_s)
@@ -213,6 +259,8 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
             lambda v: v >= TARGET_ADAPT_LOCKSTEP_RT_FACTOR),
     }
     targets["winch_mpc_solve_tick_p99_us"] = _winch_target(winch)
+    wrt = winch_realtime(realtime_duration_s, channel, out)
+    targets["winch_realtime_mpc_misses_le_pid"] = _misses_target(wrt)
     if "realtime" in realtime:
         r = realtime["realtime"]
         targets["realtime_deadline_misses_ecu"] = _target("== 0", r.get("deadline_misses_ecu"),
@@ -231,6 +279,7 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
         "breakdown": breakdown,
         "winch_tick_us": winch,
         **realtime,
+        "winch_realtime": wrt,
         "machine": {**machine_before, "load_average_after": _loadavg()},
         "targets": targets,
     }

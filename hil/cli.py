@@ -520,11 +520,15 @@ def _main(argv: list[str] | None) -> int:
     b.add_argument("--rt", default="both", choices=("both", "auto", "off"),
                    help="realtime run with the real-time means (auto), without (off), or "
                         "one of each (both, default)")
-    b.add_argument("--only", default="all", choices=("all", "winch-tick"),
+    # the choices are hil.benchmark.BENCH_ONLY (not imported here: hil's start-up stays light;
+    # tests/platform/test_cli.py holds the two equal)
+    b.add_argument("--only", default="all", choices=("all", "winch-tick", "winch-realtime"),
                    help="winch-tick: only the winch's firmware tick, PID against MPC, in this "
-                        "process (seconds); all: every part (default)")
-    b.add_argument("--winch-duration", type=float, default=10.0,
-                   help="simulated s of the winch's tick cost, per controller")
+                        "process (seconds); winch-realtime: only the winch in real time, PID "
+                        "then MPC, for --realtime-duration each; all: every part (default)")
+    b.add_argument("--winch-duration", type=float, default=None,
+                   help="simulated s of the winch's tick cost, per controller (default 30: "
+                        "the heave prediction runs from 12.8 s on)")
     bd = sub.add_parser("bound", help="time-optimal 10-90 %% rise time of a throttle step")
     bd.add_argument("--from-pct", type=float, default=10.0)
     bd.add_argument("--to-pct", type=float, default=80.0)
@@ -592,9 +596,11 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
     if args.cmd == "plot-compare":
         return _cmd_plot_compare(args)
     if args.cmd == "bench":
-        from hil.benchmark import run_bench
+        from hil.benchmark import WINCH_TICK_S, run_bench
         from hil.config import MAX_DURATION_S, RunError
 
+        if args.winch_duration is None:
+            args.winch_duration = WINCH_TICK_S
         for flag, value in (("--duration", args.duration),
                             ("--realtime-duration", args.realtime_duration),
                             ("--winch-duration", args.winch_duration)):

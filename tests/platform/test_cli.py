@@ -144,6 +144,8 @@ def test_bench_prints_one_json_with_every_part_and_its_targets(tmp_path: Path) -
     assert "realtime_rt_off" in b and "realtime" not in b
     assert b["winch_tick_us"]["pid"]["ticks"] > 0 and b["winch_tick_us"]["mpc"]["solves"] > 0
     assert "winch_mpc_solve_tick_p99_us" in b["targets"]
+    assert isinstance(b["winch_realtime"]["mpc_misses_le_pid"], bool)
+    assert "winch_realtime_mpc_misses_le_pid" in b["targets"]
     assert b["realtime_rt_off"]["rt_means"] is not None
     assert len(b["machine"]["load_average"]) == 3 and len(b["machine"]["load_average_after"]) == 3
     for t in b["targets"].values():
@@ -162,6 +164,26 @@ def test_bench_only_winch_tick_runs_that_part_alone(tmp_path: Path) -> None:
     assert w["pid"]["median"] > 0 and w["mpc"]["solve_tick_median"] > 0
     assert set(b["targets"]) == {"winch_mpc_solve_tick_p99_us"}
     assert not (tmp_path / "b").exists()
+
+
+def test_bench_only_winch_realtime_runs_the_pid_and_the_mpc_in_real_time(tmp_path: Path) -> None:
+    """``hil bench --only winch-realtime``: both controllers in real time, their misses side by
+    side and the comparison as a target (its value recorded, never asserted)."""
+    from hil.benchmark import BENCH_ONLY
+
+    usage = hil("bench", "--help", env=_env(tmp_path)).stdout
+    assert "{" + ",".join(BENCH_ONLY) + "}" in usage  # the CLI's literal is the bench's list
+    r = hil("bench", "--only", "winch-realtime", "--realtime-duration", "0.5", "--out",
+            str(tmp_path / "b"), env=_env(tmp_path), timeout=300)
+    assert r.returncode == 0, r.stderr
+    b = json.loads(r.stdout)
+    assert set(b) == {"winch_realtime", "machine", "targets"}
+    w = b["winch_realtime"]
+    for c in ("pid", "mpc"):
+        assert w[c]["deadline_misses_ecu"] is not None and w[c]["rt_means"] is not None
+    assert w["mpc_misses_le_pid"] == (w["mpc"]["deadline_misses_ecu"]
+                                      <= w["pid"]["deadline_misses_ecu"])
+    assert set(b["targets"]) == {"winch_realtime_mpc_misses_le_pid"}
 
 
 @pytest.mark.parametrize("plot", [True, False])
