@@ -33,7 +33,7 @@ GOLDENS: dict[str, tuple[str, dict]] = {
     # (16 samples 100 ms apart) so that its FFT, estimator and table all run within 2 s
     "winch_mpc": ("winch_mpc_testcase_seed0.log",
                   dict(target="winch", profile="testcase", duration_s=2.0, seed=0,
-                       sets={"winch_controller": "mpc", "predict_preview": "1",
+                       sets={"winch_controller": "mpc", "mpc_preview": "predict",
                              "predict_fft_points": "16", "predict_fft_spacing_ms": "100",
                              "predict_min_window_s": "0.4"})),
 }

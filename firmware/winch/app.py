@@ -40,6 +40,7 @@ from firmware.winch.blocks import (
     delay_ahead,
     delay_init,
     delay_push,
+    delay_recent,
     delay_sp,
     dither_step,
     encoder_plausible,
@@ -48,9 +49,18 @@ from firmware.winch.blocks import (
     winch_pid_reset,
     winch_pid_step,
 )
-from firmware.winch.calibration import CONTROLLER_MPC, MODE_RAMP_TEST, MPC_STEP_MS, WinchCal
+from firmware.winch.calibration import (
+    CONTROLLER_MPC,
+    MODE_RAMP_TEST,
+    MPC_STEP_MS,
+    PREVIEW_HOLD,
+    PREVIEW_PREDICT,
+    WinchCal,
+)
 from firmware.winch.predict import (
+    SLOPE_MS,
     PredictState,
+    extrapolate_heave,
     predict_heave,
     predict_state,
     predict_tick,
@@ -209,8 +219,19 @@ class WinchApp(EcuApp):
         self.pred_valid = s.ready
         if s.ready:
             p = self.cal.predict
-            self.pred_mid_m_q11 = predict_heave(p, s, self.cal.predict_mid_ms)
-            self.pred_end_m_q11 = predict_heave(p, s, self.cal.predict_end_ms)
+            newest_ms, h_n, slope = self._newest_heave()
+            self.pred_mid_m_q11 = predict_heave(p, s, self.cal.predict_mid_ms, newest_ms, h_n,
+                                                slope)
+            self.pred_end_m_q11 = predict_heave(p, s, self.cal.predict_end_ms, newest_ms, h_n,
+                                                slope)
+
+    def _newest_heave(self) -> tuple[I32, I32, I32]:
+        """The newest heave sample's time (ms from now, <= 0), value and change over the 100 ms
+        before it (m Q11), from the delay line: what the prediction continues."""
+        d = self.cal.delay
+        h_n: I32 = delay_recent(d, self.s_delay, 0)
+        return (-(self.s_delay.ticks_since - 1), h_n,
+                h_n - delay_recent(d, self.s_delay, SLOPE_MS))
 
     # ------------------------------------------------------------------ pieces
     def _read_inputs(self, tick: int) -> bool:
@@ -315,13 +336,18 @@ class WinchApp(EcuApp):
         # the set point ahead ticks from now is the heave ahead - delay_ticks from now: a
         # received sample up to the newest one (ticks_since - 1 ticks old), predicted beyond
         known: I32 = d.delay_ticks - (self.s_delay.ticks_since - 1)
-        predicted: bool = cal.predict_preview != 0 and self.s_pred.ready != 0
+        preview: I32 = cal.mpc_preview
+        if preview != PREVIEW_HOLD:
+            newest_ms, h_n, slope = self._newest_heave()
+            curved: bool = preview == PREVIEW_PREDICT and self.s_pred.ready != 0
         i: I32 = 1
         while i <= cal.mpc_np:
             ahead: I32 = i * MPC_STEP_MS
-            if predicted and ahead > known:
-                r: I32 = mul_q(predict_heave(cal.predict, self.s_pred, ahead - d.delay_ticks),
-                               d.rev_per_m_q16, 11)
+            if preview != PREVIEW_HOLD and ahead > known:
+                t: I32 = ahead - d.delay_ticks
+                h: I32 = (predict_heave(cal.predict, self.s_pred, t, newest_ms, h_n, slope)
+                          if curved else extrapolate_heave(t, newest_ms, h_n, slope))
+                r: I32 = mul_q(h, d.rev_per_m_q16, 11)
             else:  # (delay_sp has moved the line to the next tick)
                 r = delay_ahead(d, self.s_delay, ahead - 1)
             theta[i + 1] = sat(sub_sat(r, pos), -e_max, e_max)

@@ -66,6 +66,15 @@ def _sample(p: DelayParams, s: DelayState, back: I32) -> I32:
     return s.ring[i]
 
 
+def delay_recent(p: DelayParams, s: DelayState, back_ms: I32) -> I32:
+    """The heave (m Q11) ``back_ms`` before the newest sample (a whole number of periods; the
+    oldest held if the line is shorter), 0 before any. Changes nothing."""
+    if s.count == 0:
+        return 0
+    i: I32 = back_ms // p.period_ticks
+    return _sample(p, s, i if i < s.count else s.count - 1)
+
+
 def delay_sp(p: DelayParams, s: DelayState) -> I32:
     """The set point (rev Q16) for this tick: the heave ``delay_ticks`` ago, linearly
     interpolated between the two samples around that time (until enough samples have

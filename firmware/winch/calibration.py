@@ -43,7 +43,7 @@ from firmware.winch.blocks import (
     WinchPidParams,
 )
 from firmware.winch.mpc_design import Z_FRAC, MpcDesignError, MpcSpec, ThetaRange, design
-from firmware.winch.predict import TABLE_STEP_MS, TASK_MS, PredictParams
+from firmware.winch.predict import SLOPE_MS, TABLE_BACK_MS, TABLE_STEP_MS, TASK_MS, PredictParams
 
 SETPOINT = "set point"
 PID = "PID"
@@ -58,6 +58,8 @@ SUPERVISION = "supervision"
 CONTROL_MODES = ("heave", "ramp_test")
 CONTROLLERS = ("pid", "mpc")
 CONTROLLER_PID, CONTROLLER_MPC = 0, 1
+PREVIEWS = ("hold", "linear", "predict")
+PREVIEW_HOLD, PREVIEW_LINEAR, PREVIEW_PREDICT = 0, 1, 2
 MPC_STEP_MS = 10  # the MPC's step (the paper's 10 ms): it solves every 10th tick
 MPC_E_MAX_REV = 8.0  # reference errors over the horizon the MPC's words are proven for
 MODE_HEAVE, MODE_RAMP_TEST = 0, 1
@@ -165,10 +167,12 @@ _DECLARATIONS: tuple[Param, ...] = (
             "MPC control horizon Nc in 10 ms steps (the move held after it) [ASSUMED]."),
     real("mpc_q_per_rev2", "1/rev^2", 1.0, 0.0, 1e6, MODEL,
          "MPC weight on the position error squared (the paper's Q)."),
-    real("mpc_rho_per_v2", "1/V^2", 0.01, 0.0, 1e6, MODEL,
-         "MPC weight on the voltage squared (the paper's P) [ASSUMED: with mpc_lam_per_v2 it "
-         "keeps the condensed Hessian's condition number near 400, which 20 iterations of the "
-         "fast gradient method need]."),
+    real("mpc_rho_per_v2", "1/V^2", 0.001, 0.0, 1e6, MODEL,
+         "MPC weight on the voltage squared (the paper's P) [MEASURED: of 0.01, 0.003 and "
+         "0.001, 0.001 tracks best with a preview beyond the delay (0.48 cm against 0.85 with "
+         "0.01 on the 80 s test case); the condensed Hessian's condition number is then about "
+         "1,000 (377 with 0.01), which 20 fast-gradient iterations still solve to a few % of "
+         "the optimal cost (metrics.json mpc_cost_gap_rel_*)]."),
     real("mpc_lam_per_v2", "1/V^2", 0.01, 0.0, 1e6, MODEL,
          "MPC weight on the voltage's step-to-step change squared (the paper's R) [ASSUMED]."),
     integer("mpc_iters", "-", 20, 1, 200, MODEL,
@@ -181,11 +185,12 @@ _DECLARATIONS: tuple[Param, ...] = (
          "winch_controller=mpc: predict the heave beyond the newest sample (FFT modes, a "
          "Kalman filter of their amplitudes and phases; firmware/winch/predict.py) and report "
          "it in WINCH_PREDICT."),
-    flag("predict_preview", 0, PREDICT,
-         "Feed the prediction to the MPC's preview beyond the set-point delay; 0: the preview "
-         "holds the newest heave sample there [MEASURED: on the 80 s test case the MPC tracks "
-         "0.60 cm holding and 0.81 cm with the prediction (README, issue 11); until the "
-         "MPC's weights are tuned with it, off]."),
+    enum("mpc_preview", PREVIEWS, "predict", PREDICT,
+         "The MPC's reference beyond the set-point delay (the heave after the newest sample): "
+         "hold: the newest sample held; linear: it continued with its slope over the last "
+         "100 ms; predict: the same, bent by the predicted modes' curvature (linear until the "
+         "first transform) [MEASURED, 80 s, README 'The heave prediction'; predict needs "
+         "predict_enable]."),
     integer("predict_modes", "-", 3, 1, 3, PREDICT,
             "Wave modes tracked (the spectrum's strongest peaks) [the test case's three]."),
     integer("predict_fft_points", "-", 64, 16, 256, PREDICT,
@@ -278,7 +283,7 @@ class WinchCal:
     mpc_e_max_q16: I32  # the reference errors the solver's words are proven for
     mpc_w_max_q16: I32  # the speeds (rps) likewise
     predict: PredictParams
-    predict_preview: I32
+    mpc_preview: I32  # PREVIEW_*
     predict_mid_ms: I32  # the two predictions WINCH_PREDICT reports, ms after the frame's
     predict_end_ms: I32  # tick: 200 (the paper's Fig. 4) and the MPC horizon's end
 
@@ -378,9 +383,19 @@ def _predict(v: Mapping[str, float | int], mpc_reach_ms: int) -> PredictParams:
                       trace_max_q30=q(n_theta * PREDICT_P_MAX, 30),
                       theta_lo_q24=(-amp,) * n_theta, theta_hi_q24=(amp,) * n_theta,
                       walk_q30=q(v["predict_walk"], 30)),
-        table_len=buffer // TABLE_STEP_MS + 1,
+        table_len=(buffer + TABLE_BACK_MS) // TABLE_STEP_MS + 1,
         sine_q15=SINE_Q15,
     )
+
+
+def mpc_spec(v: Mapping[str, float | int]) -> MpcSpec:
+    """The MPC's design input from resolved calibration values (the firmware's QP)."""
+    return MpcSpec(
+        gain_rps_per_v=v["model_gain_rps_per_v"], tau_s=v["model_tau_s"],
+        step_s=MPC_STEP_MS * 1e-3, np_steps=int(v["mpc_np_steps"]),
+        nc_steps=int(v["mpc_nc_steps"]), q_per_rev2=v["mpc_q_per_rev2"],
+        rho_per_v2=v["mpc_rho_per_v2"], lam_per_v2=v["mpc_lam_per_v2"],
+        u_max_v=v["u_max_v"], iters=int(v["mpc_iters"]))
 
 
 def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal:
@@ -394,12 +409,7 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal
     # the output bound, reference errors up to MPC_E_MAX_REV (the app saturates to these)
     mpc_range = ThetaRange(w_rps=v["encoder_max_rps"], u_v=v["u_max_v"], e_rev=MPC_E_MAX_REV)
     try:
-        qp = design(MpcSpec(
-            gain_rps_per_v=v["model_gain_rps_per_v"], tau_s=v["model_tau_s"],
-            step_s=MPC_STEP_MS * 1e-3, np_steps=int(v["mpc_np_steps"]),
-            nc_steps=int(v["mpc_nc_steps"]), q_per_rev2=v["mpc_q_per_rev2"],
-            rho_per_v2=v["mpc_rho_per_v2"], lam_per_v2=v["mpc_lam_per_v2"],
-            u_max_v=v["u_max_v"], iters=int(v["mpc_iters"])), mpc_range)
+        qp = design(mpc_spec(v), mpc_range)
     except MpcDesignError as exc:
         raise CalibrationError(f"the MPC cannot be built from this calibration: {exc}") \
             from None
@@ -408,7 +418,7 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal
     cal = WinchCal(
         control_mode=int(v["control_mode"]),
         delay=DelayParams(delay, cycle, q(1.0 / (math.pi * v["drum_diameter_m"]), 16),
-                          delay // cycle + 2),
+                          max(delay, SLOPE_MS) // cycle + 2),  # (the prediction's slope)
         pid=WinchPidParams(q(kp, 16), q(ki_half, 32), q(kp * v["pid_td_s"] / TICK_S, 16),
                            q(v["u_max_v"], 16)),
         gain=_gain_table(v),
@@ -433,7 +443,8 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal
         mpc_e_max_q16=q(mpc_range.e_rev, 16),
         mpc_w_max_q16=q(mpc_range.w_rps, 16),
         predict=predict,
-        predict_preview=int(v["predict_preview"] and predict.enable),
+        mpc_preview=(PREVIEW_LINEAR if v["mpc_preview"] == PREVIEW_PREDICT and not predict.enable
+                     else int(v["mpc_preview"])),
         predict_mid_ms=min(200, max(0, np_ms - delay)),
         predict_end_ms=max(0, np_ms - delay),
     )

@@ -58,9 +58,8 @@ class MpcSpec:
     step_s: float = 0.010
     np_steps: int = 50
     nc_steps: int = 10
-    # [ASSUMED] the paper's weights were lost; these keep the condensed Hessian's condition
-    # number near 400 (the fast gradient method's rate is 1 - 1/sqrt(kappa) an iteration, and
-    # its round-off grows with sqrt(kappa)); tuning them on the references is issue 11's next step
+    # defaults for a design by hand; the firmware's come from its calibration
+    # (firmware.winch.calibration.mpc_spec, where each weight's source is written)
     q_per_rev2: float = 1.0
     rho_per_v2: float = 1e-2
     lam_per_v2: float = 1e-2

@@ -28,9 +28,17 @@ task (:func:`predict_update`), integer-only:
    interpolation (1/256 turn steps alone would cost 1.2 % of the amplitude). A mode without a
    peak has a zero regressor and its estimates are cleared. ``b`` starts at the window's mean.
 
-After the update, the predicted heave at ``anchor + m * TABLE_STEP_MS`` (``m = 0 .. len - 1``,
-the anchor being the newest sample's time) fills ``table_q11``: the sample plus the model's
-change since the anchor; :func:`predict_heave` reads it
+After the update, the model's course ``m(t)`` at ``anchor - 100 ms + k * TABLE_STEP_MS`` (the
+anchor being this sample's time) fills ``table_q24``. :func:`predict_heave` continues the
+NEWEST measured sample ``h_n`` (at ``t_n``, up to 100 ms newer than the anchor) with its
+measured slope ``v`` over the last 100 ms and the model's curvature::
+
+    h(t) = h_n + v (t - t_n) + (m(t) - m(t_n) - m' (t - t_n)),   m' = (m(t_n) - m(t_n - 100)) / 100
+
+so the model's errors in level and slope, its largest, never reach the prediction, and with a
+perfect model it is exact. (Measured on the test case, 300 ms ahead: the model alone 6.3 cm
+RMS, anchored at the sample 4.7, with the measured slope 0.5; a linear extrapolation 1.4.) It
+reads the table
 by linear interpolation for any time in the next ``buffer_ms`` (the prediction buffer), holding
 its end beyond. Until the first transform has run, :func:`predict_heave` is not ``ready`` and
 the caller keeps the newest sample (the delay line's behaviour).
@@ -59,6 +67,9 @@ from firmware.common.fixedpoint import div_round, rshift_round, sat
 
 TABLE_STEP_MS = 50  # the prediction table's spacing (linear interpolation between: 0.05 %
 # of a 0.2 Hz wave's amplitude)
+TABLE_BACK_MS = 100  # the table starts this long before the anchor (the model's slope there)
+SLOPE_MS = 100  # the measured slope is the newest sample's change over this (the delay line
+# holds it: calibration)
 TASK_MS = 100  # the task that runs the update
 PHASE_BITS = 31
 PHASE_MASK = (1 << PHASE_BITS) - 1
@@ -79,7 +90,7 @@ class PredictParams:
     match_q8: I32  # a peak this close (bins Q8) to a mode's frequency is that mode's
     bin_den: I64  # N * decim * 100 ms: a peak at bin b (Q8) is (b << 23) / bin_den per ms
     rls: RlsParams  # n = 1 + 2 * modes
-    table_len: I32  # the prediction table: buffer_ms / TABLE_STEP_MS + 1 points
+    table_len: I32  # (buffer_ms + TABLE_BACK_MS) / TABLE_STEP_MS + 1 points
     sine_q15: tuple[I32, ...]  # 256 entries, one turn (the dither's table)
 
 
@@ -96,7 +107,7 @@ class PredictState:
     bin_q8: list[int]  # per mode: its spectral peak (bins Q8; 0: no mode)
     phase: list[I32]  # per mode: the phase at the anchor (31-bit turns)
     rls: RlsState  # theta = (b, a_1, c_1, ..), Q24 m
-    table_q11: list[int]
+    table_q24: list[int]  # the model's course (Q24 m) from TABLE_BACK_MS before the anchor
     age_ms: I32  # ms since the anchor
     ready: I32  # a transform has run and the table holds a prediction
     transforms: I32  # transforms completed (saturating)
@@ -105,8 +116,10 @@ class PredictState:
 def predict_state(p: PredictParams) -> PredictState:
     n: I32 = 1 << p.fft.log2n
     m = p.modes
-    return PredictState([0] * n, 0, 0, 0, 0, fft_state(p.fft), 0, [0] * m, [0] * m, [0] * m,
-                        rls_init(p.rls, (0,) * p.rls.n), [0] * p.table_len, 0, 0, 0)
+    return PredictState(window=[0] * n, head=0, count=0, dec_sum=0, dec_n=0, fft=fft_state(p.fft),
+                        busy=0, inc=[0] * m, bin_q8=[0] * m, phase=[0] * m,
+                        rls=rls_init(p.rls, (0,) * p.rls.n), table_q24=[0] * p.table_len,
+                        age_ms=0, ready=0, transforms=0)
 
 
 def sin_q15(table: tuple[I32, ...], phase: I32) -> I32:
@@ -224,15 +237,13 @@ def _phi(p: PredictParams, s: PredictState, ahead_ms: I32) -> tuple[I32, ...]:
     return tuple(phi)
 
 
-def _fill_table(p: PredictParams, s: PredictState, heave_q11: I32) -> None:
-    """The model's course from the anchor on, added to the anchor's measured sample (the
-    model's own error at the anchor, its largest, is not carried into the prediction)."""
-    h0: I64 = rls_predict(s.rls, _phi(p, s, 0))
-    m: I32 = 0
-    while m < p.table_len:
-        dh: I64 = rls_predict(s.rls, _phi(p, s, m * TABLE_STEP_MS)) - h0
-        s.table_q11[m] = sat(heave_q11 + rshift_round(dh, Q11_TO_Q24), -(1 << 15), (1 << 15) - 1)
-        m += 1
+def _fill_table(p: PredictParams, s: PredictState) -> None:
+    """The model's course ``m(t)`` (Q24 m) every TABLE_STEP_MS from TABLE_BACK_MS before the
+    anchor."""
+    k: I32 = 0
+    while k < p.table_len:
+        s.table_q24[k] = rls_predict(s.rls, _phi(p, s, k * TABLE_STEP_MS - TABLE_BACK_MS))
+        k += 1
 
 
 def predict_update(p: PredictParams, s: PredictState, heave_q11: I32, age_ms: I32) -> None:
@@ -252,7 +263,7 @@ def predict_update(p: PredictParams, s: PredictState, heave_q11: I32, age_ms: I3
         _start_transform(p, s)
     if s.ready:
         rls_update(p.rls, s.rls, _phi(p, s, 0), heave_q11 << Q11_TO_Q24)
-        _fill_table(p, s, heave_q11)
+        _fill_table(p, s)
     s.age_ms = age_ms
 
 
@@ -262,15 +273,36 @@ def predict_tick(s: PredictState) -> None:
         s.age_ms += 1
 
 
-def predict_heave(p: PredictParams, s: PredictState, t_ms: I32) -> I32:
-    """The predicted heave (m Q11) ``t_ms`` from now (``t_ms >= -age_ms``; before the anchor,
-    the anchor's value), the table's end held beyond the buffer. Changes nothing."""
-    d: I32 = s.age_ms + t_ms
+def _model(p: PredictParams, s: PredictState, t_ms: I32) -> I64:
+    """``m`` (Q24 m) ``t_ms`` from now, the table interpolated (its ends held)."""
+    d: I32 = s.age_ms + t_ms + TABLE_BACK_MS  # ms after the table's first point
     if d <= 0:
-        return s.table_q11[0]
+        return s.table_q24[0]
     i: I32 = d // TABLE_STEP_MS
     if i >= p.table_len - 1:
-        return s.table_q11[p.table_len - 1]
-    frac: I32 = d - i * TABLE_STEP_MS
-    h0: I32 = s.table_q11[i]
-    return h0 + div_round((s.table_q11[i + 1] - h0) * frac, TABLE_STEP_MS)
+        return s.table_q24[p.table_len - 1]
+    y0: I64 = s.table_q24[i]
+    return y0 + div_round((s.table_q24[i + 1] - y0) * (d - i * TABLE_STEP_MS), TABLE_STEP_MS,
+                          64)
+
+
+def extrapolate_heave(t_ms: I32, newest_ms: I32, newest_q11: I32, slope_q11: I32) -> I32:
+    """The newest sample continued with its measured slope (m Q11), ``t_ms`` from now: the
+    prediction without a model (``mpc_preview=linear``, and ``predict`` before its first
+    transform)."""
+    course: I64 = div_round((slope_q11 << Q11_TO_Q24) * (t_ms - newest_ms), SLOPE_MS, 64)
+    return sat(newest_q11 + rshift_round(course, Q11_TO_Q24), -(1 << 15), (1 << 15) - 1)
+
+
+def predict_heave(p: PredictParams, s: PredictState, t_ms: I32, newest_ms: I32,
+                  newest_q11: I32, slope_q11: I32) -> I32:
+    """The predicted heave (m Q11) ``t_ms`` from now: the newest sample ``newest_q11``, taken
+    ``newest_ms`` from now (``<= 0``, not before the anchor), its measured change over the
+    ``SLOPE_MS`` before it ``slope_q11`` and the model's curvature (the module docstring).
+    Changes nothing."""
+    dt: I32 = t_ms - newest_ms
+    m_n: I64 = _model(p, s, newest_ms)
+    model_slope: I64 = m_n - _model(p, s, newest_ms - SLOPE_MS)  # Q24 per SLOPE_MS
+    bend: I64 = _model(p, s, t_ms) - m_n - div_round(model_slope * dt, SLOPE_MS, 64)
+    course: I64 = div_round((slope_q11 << Q11_TO_Q24) * dt, SLOPE_MS, 64) + bend
+    return sat(newest_q11 + rshift_round(course, Q11_TO_Q24), -(1 << 15), (1 << 15) - 1)

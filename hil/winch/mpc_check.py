@@ -29,8 +29,8 @@ off a ramp):
 **The gap.** For a sample, ``theta = theta_q / 2^16`` and the ECU's own box ``lo .. hi``
 (``fgm.rate_box`` from the previous move, ``theta_q[1]`` in Q16, and the calibration's
 ``mpc_du_max_v``; Q20 / 2^20). The float QP is the design's ``H``, ``F`` rebuilt from the
-calibration (:func:`mpc_spec`, checked equal to the ECU's fixed-point data). ``J(z)`` is the
-horizon's whole cost, ``0.5 z'Hz + z'F theta + theta'C theta``
+calibration (``firmware.winch.calibration.mpc_spec``, checked equal to the ECU's fixed-point
+data). ``J(z)`` is the horizon's whole cost, ``0.5 z'Hz + z'F theta + theta'C theta``
 (``mpc_design.theta_cost_matrix``): a sum of squares, ``J >= 0``, which is 0 only at rest on
 the reference. ``z*`` is ``mpc_design.solve_float``'s optimum in the same box (float64,
 converged). The gap is
@@ -57,12 +57,11 @@ import numpy as np
 
 from firmware.common.blocks.fgm import FgmParams, rate_box
 from firmware.node import EcuNode
-from firmware.winch.calibration import CONTROLLER_MPC, MPC_STEP_MS, build_calibration
+from firmware.winch.calibration import CONTROLLER_MPC, build_calibration, mpc_spec
 from firmware.winch.mpc_design import (
     THETA_FRAC,
     Z_FRAC,
     MpcQp,
-    MpcSpec,
     design,
     qp_cost,
     solve_float,
@@ -149,18 +148,6 @@ def attach(node: EcuNode, rundir: Path) -> MpcRecorder | None:
     if node.cal.controller != CONTROLLER_MPC:
         return None
     return MpcRecorder(node, rundir / SAMPLES_FILE)
-
-
-def mpc_spec(values: Mapping[str, Any]) -> MpcSpec:
-    """The QP's specification from the resolved calibration ``values``, as
-    ``firmware.winch.calibration`` builds it (:class:`MpcReference` checks that the two give
-    the same solver data)."""
-    return MpcSpec(
-        gain_rps_per_v=float(values["model_gain_rps_per_v"]), tau_s=float(values["model_tau_s"]),
-        step_s=MPC_STEP_MS * 1e-3, np_steps=int(values["mpc_np_steps"]),
-        nc_steps=int(values["mpc_nc_steps"]), q_per_rev2=float(values["mpc_q_per_rev2"]),
-        rho_per_v2=float(values["mpc_rho_per_v2"]), lam_per_v2=float(values["mpc_lam_per_v2"]),
-        u_max_v=float(values["u_max_v"]), iters=int(values["mpc_iters"]))
 
 
 class MpcReference:

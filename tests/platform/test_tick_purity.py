@@ -487,7 +487,7 @@ def test_mutations_dunder_and_float_method_calls_are_refused(line: str) -> None:
 WINCH_RUNS = {
     "pid": ({"winch_controller": "pid"}, 300),
     "mpc": ({"winch_controller": "mpc"}, 300),
-    "predict": ({"winch_controller": "mpc", "predict_preview": 1, "predict_fft_points": 16,
+    "predict": ({"winch_controller": "mpc", "mpc_preview": "predict", "predict_fft_points": 16,
                  "predict_fft_spacing_ms": 100, "predict_min_window_s": 0.4}, 1500),
 }
 

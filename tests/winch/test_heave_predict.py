@@ -11,7 +11,7 @@ import pytest
 from canlayer.params import CalibrationError
 from firmware.common.blocks.fft import fft_load, fft_peaks, fft_stage, fft_state
 from firmware.winch.calibration import _fft, build_calibration
-from firmware.winch.predict import predict_state, predict_update
+from firmware.winch.predict import extrapolate_heave, predict_heave, predict_state, predict_update
 from hil.winch.predict_metrics import predict_metrics
 from hil.winch.profiles import TESTCASE_HZ, profile_setpoints
 from plant_emulator.trace import ArrayTrace
@@ -57,24 +57,32 @@ def test_peaks_are_refined_to_a_twentieth_of_a_bin(cycles: float) -> None:
 
 
 def _predictor_on(profile: str, seconds: float):
+    """The predictor fed every 100 ms; from 60 s on (the 51.2 s window full) the heave 300 ms
+    after each sample predicted from it and its slope, with the modes and without (the
+    linear extrapolation)."""
     cal = build_calibration(MPC)
     p = cal.predict
     s = predict_state(p)
     h = profile_setpoints(profile, seconds + 1.0)
-    err = []
+    q11 = [round(h[k] * 2048) for k in range(round(seconds * 1000))]
+    err, lin = [], []
     for k in range(0, round(seconds * 1000), 100):
-        predict_update(p, s, round(h[k] * 2048), 0)
-        if k >= 60_000:  # the 51.2 s window full
-            err.append(s.table_q11[6] / 2048 - h[k + 300])  # 300 ms ahead
-    return s, np.array(err)
+        predict_update(p, s, q11[k], 0)
+        if k >= 60_000:
+            slope = q11[k] - q11[k - 100]
+            err.append(predict_heave(p, s, 300, 0, q11[k], slope) / 2048 - h[k + 300])
+            lin.append(extrapolate_heave(300, 0, q11[k], slope) / 2048 - h[k + 300])
+    return s, np.array(err), np.array(lin)
 
 
 def test_the_predictor_finds_the_test_case_modes_and_predicts_300_ms_within_a_cm() -> None:
-    s, err = _predictor_on("testcase", 80.0)
+    s, err, lin = _predictor_on("testcase", 80.0)
     hz = sorted(i * 1000 / 2**31 for i in s.inc)
     assert np.allclose(hz, TESTCASE_HZ, atol=0.003), hz
     assert s.transforms > 50
-    assert np.sqrt(np.mean(err**2)) < 0.01  # m; holding the sample: about 9 cm
+    rms = np.sqrt(np.mean(err**2))
+    assert rms < 0.01  # m; holding the sample: about 9 cm
+    assert rms < 0.5 * np.sqrt(np.mean(lin**2))  # the modes' curvature halves the linear's
 
 
 def test_the_prediction_buffer_must_cover_the_horizon() -> None:

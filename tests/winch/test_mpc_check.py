@@ -128,7 +128,7 @@ def ref_box(ref: MpcReference, theta_q: list[int]) -> tuple[np.ndarray, np.ndarr
     {"mpc_np_steps": 30, "mpc_nc_steps": 5, "mpc_lam_per_v2": 0.1}, {"u_max_v": 2.5},
 ])
 def test_the_float_qp_rebuilt_from_the_calibration_is_the_ecus(sets: dict) -> None:
-    """``mpc_check.mpc_spec`` builds the QP from the calibration as the firmware's calibration
+    """``calibration.mpc_spec`` builds the QP from the calibration as the firmware's calibration
     does: its fixed-point data are the ECU's (if the calibration's mapping changes, this
     fails, and the metrics would skip every sample rather than compare another QP)."""
     values = resolve({**MPC, **sets})

@@ -9,6 +9,7 @@ prediction, the tracking results.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 
@@ -20,6 +21,7 @@ from hypothesis import strategies as st
 from scipy import sparse
 
 from firmware.common.blocks.fgm import fgm_solve, fgm_state, fgm_warm_start, rate_box
+from firmware.winch.calibration import mpc_spec, resolve
 from firmware.winch.mpc_design import (
     THETA_FRAC,
     Z_FRAC,
@@ -35,8 +37,9 @@ from firmware.winch.mpc_design import (
     theta_cost_matrix,
 )
 
-SPEC = MpcSpec(gain_rps_per_v=1.86, tau_s=0.056)  # hil identify winch's model
-SPEC_LONG = MpcSpec(gain_rps_per_v=1.86, tau_s=0.056, iters=3000)
+# the shipped calibration's QP on hil identify winch's model
+SPEC = mpc_spec(resolve({"model_gain_rps_per_v": 1.86, "model_tau_s": 0.056}))
+SPEC_LONG = dataclasses.replace(SPEC, iters=3000)
 QP = design(SPEC)
 RANGE = ThetaRange()
 
