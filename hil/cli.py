@@ -1,6 +1,6 @@
 """``hil``: the bench's command line (``hil run``, ``hil identify``, ``hil characterize``,
 ``hil bench``, ``hil bound``, ``hil busload``, ``hil params``, ``hil plant-params``,
-``hil image``, ``hil flash``, ``hil diag``, ``hil plot-compare``).
+``hil image``, ``hil flash``, ``hil diag``, ``hil plot-compare``, ``hil campaign``).
 
 User errors print one ``error: ...`` line and exit with status 2, never a traceback.
 """
@@ -362,6 +362,65 @@ def _add_plot_compare(sub: argparse._SubParsersAction) -> None:
                    help="the PNG to write (default out/pid_vs_mpc.png)")
 
 
+def _add_campaign(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("campaign", help="test campaigns: scenario suites from a TOML file, "
+                                        "with verdicts, results.json and junit.xml")
+    csub = p.add_subparsers(dest="campaign_cmd", required=True, metavar="COMMAND",
+                            parser_class=_Parser)
+    r = csub.add_parser("run", help="run every scenario of a campaign file (exit 0: all "
+                                    "passed, 1: one failed or errored, 2: bad input, 130: "
+                                    "interrupted)")
+    lst = csub.add_parser("list", help="the scenarios a campaign file expands to")
+    for q in (r, lst):
+        q.add_argument("file", metavar="FILE.toml", help="campaign file (campaigns/*.toml)")
+        q.add_argument("--only", action="append", default=[], metavar="GROUP",
+                       help="only the scenarios of this [[scenario]] entry (or this expanded "
+                            "name); repeatable")
+        q.add_argument("--limit", type=int, default=None, metavar="N",
+                       help="only the first N scenarios (after --only)")
+    r.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory: results.json, results.jsonl, junit.xml, "
+                        "scenarios/<name>/")
+    r.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="scenarios run at once on this machine (default: the CPU count)")
+    r.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on a Dask distributed cluster (tcp://HOST:8786): one task per "
+                        "scenario; DIR must be a path every worker sees")
+    r.add_argument("--timeout-s", type=float, default=None, metavar="S",
+                   help="kill a scenario after S s of wall time (default: its timeout_s, "
+                        "else 60 + 20 x its duration)")
+
+
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    import math
+
+    from hil.campaign.model import CampaignError, load_campaign
+
+    if args.limit is not None and args.limit < 1:
+        raise CampaignError(f"bad --limit {args.limit}: an integer >= 1 expected")
+    camp = load_campaign(args.file).select(args.only, args.limit)
+    if args.campaign_cmd == "list":
+        for s in camp.scenarios:
+            print(f"{s.group:24s} {s.name}")
+        print(f"{len(camp.scenarios)} scenarios", file=sys.stderr)
+        return 0
+    from hil.campaign.run import print_summary, run_campaign
+
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    if jobs < 1:
+        raise CampaignError(f"bad --jobs {jobs}: an integer >= 1 expected")
+    if args.timeout_s is not None and not (math.isfinite(args.timeout_s)
+                                           and args.timeout_s > 0):
+        raise CampaignError(f"bad --timeout-s {args.timeout_s!r}: seconds > 0 expected")
+    if args.scheduler is not None and not args.scheduler.strip():
+        raise CampaignError("bad --scheduler '': an address (tcp://HOST:8786) expected")
+    out = Path(args.out)
+    results = run_campaign(camp, out, jobs, args.scheduler, args.timeout_s)
+    print_summary(results, out, sys.stdout)
+    t = results["totals"]
+    return 0 if t["passed"] == t["scenarios"] else 1
+
+
 def _cmd_plot_compare(args: argparse.Namespace) -> int:
     from hil.winch.plot import plot_compare
 
@@ -513,6 +572,7 @@ def _main(argv: list[str] | None) -> int:
     _add_diag(sub, targets)
     _add_ecu(sub, targets)
     _add_plot_compare(sub)
+    _add_campaign(sub)
     b = sub.add_parser("bench", help="benchmark: lockstep speed, tick cost, realtime jitter")
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
     b.add_argument("--realtime-duration", type=float, default=60.0, help="realtime run (s)")
@@ -591,6 +651,8 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         return _cmd_ecu(args)
     if args.cmd == "plot-compare":
         return _cmd_plot_compare(args)
+    if args.cmd == "campaign":
+        return _cmd_campaign(args)
     if args.cmd == "bench":
         from hil.benchmark import run_bench
         from hil.config import MAX_DURATION_S, RunError

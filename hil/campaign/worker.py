@@ -1,0 +1,64 @@
+"""One campaign scenario in a process of its own: ``python -m hil.campaign.worker DIR``.
+
+Reads ``DIR/scenario.json`` (a :class:`hil.config.RunConfig`), runs it with
+:func:`hil.runner.run` into DIR (``metrics.json`` and the rest), and exits as ``hil run`` does:
+0 done, 1 the run failed (one ``error:`` line on stderr), 2 bad input, 130 interrupted
+(SIGTERM: the runner stops its nodes and writes the partial results). Anything else raised is
+a crash: a traceback on stderr and exit status 1.
+
+``HIL_CAMPAIGN_TEST_HOOK=NAME=hang[,NAME=crash,...]`` (tests only) makes the scenario called
+NAME hang before its run (sleeping forever) or raise after it has started, so the campaign's
+timeout and crash handling can be tested deterministically.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+HOOK_ENV = "HIL_CAMPAIGN_TEST_HOOK"
+
+
+def _hook(name: str) -> str | None:
+    for item in os.environ.get(HOOK_ENV, "").split(","):
+        who, _, what = item.partition("=")
+        if who and who == name:
+            return what
+    return None
+
+
+def main(argv: list[str]) -> int:
+    from hil.config import RunConfig, RunError
+    from hil.runner import run
+
+    rundir = Path(argv[0])
+    spec = json.loads((rundir / "scenario.json").read_text())
+    cfg = RunConfig(**spec["config"])
+    hook = _hook(spec["name"])
+    if hook == "hang":
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        while True:
+            time.sleep(3600)
+    try:
+        run(cfg)
+    except KeyboardInterrupt:
+        return 130
+    except RunError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_status
+    if hook == "crash":
+        raise RuntimeError(f"test hook: scenario {spec['name']} crashed after its run")
+    return 0
+
+
+def _interrupt(signum, frame):  # type: ignore[no-untyped-def]
+    raise KeyboardInterrupt  # SIGTERM before the run has its own handlers
+
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, _interrupt)
+    sys.exit(main(sys.argv[1:]))
