@@ -149,7 +149,10 @@ def parse_verdict(text: object) -> Verdict:
         raise ValueError(f"bad verdict {text!r}: 'KEY OP LITERAL' expected, OP one of "
                          f"{' '.join(OPS)}")
     key, op, lit = m.groups()
-    limit = parse_literal(lit)
+    try:
+        limit = parse_literal(lit)
+    except ValueError as exc:
+        raise ValueError(f"bad verdict {text!r}: {exc}") from None
     if op not in ("==", "!=") and not _is_number(limit):
         raise ValueError(f"bad verdict {text!r}: {op} needs a number")
     return Verdict(text.strip(), key, op, limit)

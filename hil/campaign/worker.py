@@ -7,8 +7,8 @@ Reads ``DIR/scenario.json`` (a :class:`hil.config.RunConfig`), runs it with
 a crash: a traceback on stderr and exit status 1.
 
 ``HIL_CAMPAIGN_TEST_HOOK=NAME=hang[,NAME=crash,...]`` (tests only) makes the scenario called
-NAME hang before its run (sleeping forever) or raise after it has started, so the campaign's
-timeout and crash handling can be tested deterministically.
+NAME hang before its run (sleeping forever), raise after its run (``crash``) or die by SIGKILL
+(``die``), so the campaign's timeout and crash handling can be tested deterministically.
 """
 
 from __future__ import annotations
@@ -43,6 +43,8 @@ def main(argv: list[str]) -> int:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         while True:
             time.sleep(3600)
+    if hook == "die":
+        os.kill(os.getpid(), signal.SIGKILL)
     try:
         run(cfg)
     except KeyboardInterrupt:
