@@ -1,6 +1,7 @@
 """``hil``: the bench's command line (``hil run``, ``hil identify``, ``hil characterize``,
 ``hil bench``, ``hil bound``, ``hil busload``, ``hil params``, ``hil plant-params``,
-``hil image``, ``hil flash``, ``hil diag``, ``hil plot-compare``).
+``hil image``, ``hil flash``, ``hil diag``, ``hil plot-compare``, ``hil log``,
+``hil campaign report``).
 
 User errors print one ``error: ...`` line and exit with status 2, never a traceback.
 """
@@ -362,6 +363,16 @@ def _add_plot_compare(sub: argparse._SubParsersAction) -> None:
                    help="the PNG to write (default out/pid_vs_mpc.png)")
 
 
+def _add_campaign(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("campaign", help="test campaigns: scenario suites with verdicts and "
+                                        "reports")
+    csub = p.add_subparsers(dest="campaign_cmd", required=True, metavar="COMMAND",
+                            parser_class=_Parser)
+    r = csub.add_parser("report", help="(re)write DIR/report.html from DIR/results.json")
+    r.add_argument("dir", metavar="DIR", help="a campaign's output directory (hil campaign "
+                                              "run FILE --out DIR)")
+
+
 def _cmd_plot_compare(args: argparse.Namespace) -> int:
     from hil.winch.plot import plot_compare
 
@@ -513,6 +524,10 @@ def _main(argv: list[str] | None) -> int:
     _add_diag(sub, targets)
     _add_ecu(sub, targets)
     _add_plot_compare(sub)
+    from hil.logtools import add_parser as _add_log
+
+    _add_log(sub, _Parser)
+    _add_campaign(sub)
     b = sub.add_parser("bench", help="benchmark: lockstep speed, tick cost, realtime jitter")
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
     b.add_argument("--realtime-duration", type=float, default=60.0, help="realtime run (s)")
@@ -591,6 +606,14 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         return _cmd_ecu(args)
     if args.cmd == "plot-compare":
         return _cmd_plot_compare(args)
+    if args.cmd == "log":
+        from hil.logtools import cmd_log
+
+        return cmd_log(args)
+    if args.cmd == "campaign" and args.campaign_cmd == "report":
+        from hil.campaign.html import cmd_report
+
+        return cmd_report(args)
     if args.cmd == "bench":
         from hil.benchmark import run_bench
         from hil.config import MAX_DURATION_S, RunError

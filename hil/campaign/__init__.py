@@ -1,0 +1,1 @@
+"""HIL test campaigns (issue 12): scenario suites with verdicts and reports."""
