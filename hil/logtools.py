@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from matplotlib.figure import Figure
+
 from canlayer.dbc import DbcError, dbc_dir, load_database
 from hil.config import RunError
 
@@ -358,11 +360,10 @@ def decode_signals(log: Path, wanted: Sequence[Wanted], bus: LogBus
     return series, {"unknown": unknown, "undecodable": undecodable, "frames": frames}
 
 
-def plot_signals(series: Sequence[Series], out: Path, title: str) -> None:
+def plot_signals(series: Sequence[Series], out: Path, title: str) -> Figure:
     """One axis per signal, shared time axis; a value table's labels on the y ticks."""
     import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
 
     from hil.plotting import bin_rows_for, draw_line, envelope_indices
 
@@ -398,6 +399,7 @@ def plot_signals(series: Sequence[Series], out: Path, title: str) -> None:
     axes[-1].set_xlabel("time [s] from the log's first frame")
     fig.suptitle(title, fontsize=11)
     fig.savefig(out, dpi=90)
+    return fig
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
