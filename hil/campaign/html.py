@@ -182,6 +182,7 @@ def group_distributions(scenarios: list[dict], group: str, files_dir: Path, inde
     import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     values: dict[str, list[float]] = {}
     for s in scenarios:
@@ -220,8 +221,8 @@ def group_distributions(scenarios: list[dict], group: str, files_dir: Path, inde
             ax.set_title(key, fontsize=9, loc="left")
             ax.set_ylabel("scenarios", fontsize=8)
             ax.tick_params(labelsize=7)
-            ax.text(0.99, 0.97, f"n={len(vs)}", transform=ax.transAxes, ha="right", va="top",
-                    fontsize=7, color="0.3")
+            ax.set_title(f"n={len(vs)}", fontsize=7, loc="right", color="0.3")
+            ax.yaxis.set_major_locator(MaxNLocator(integer=True))
         for ax in axes[len(chunk):]:
             ax.set_visible(False)
         fig.suptitle(f"group {group}: {len(scenarios)} scenarios", fontsize=10)
