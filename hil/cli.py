@@ -1,6 +1,7 @@
 """``hil``: the bench's command line (``hil run``, ``hil identify``, ``hil characterize``,
 ``hil bench``, ``hil bound``, ``hil busload``, ``hil params``, ``hil plant-params``,
-``hil image``, ``hil flash``, ``hil diag``, ``hil plot-compare``, ``hil campaign``).
+``hil image``, ``hil flash``, ``hil diag``, ``hil plot-compare``, ``hil log``,
+``hil campaign``).
 
 User errors print one ``error: ...`` line and exit with status 2, never a traceback.
 """
@@ -371,6 +372,9 @@ def _add_campaign(sub: argparse._SubParsersAction) -> None:
                                     "passed, 1: one failed or errored, 2: bad input, 130: "
                                     "interrupted)")
     lst = csub.add_parser("list", help="the scenarios a campaign file expands to")
+    rep = csub.add_parser("report", help="(re)write DIR/report.html from DIR/results.json")
+    rep.add_argument("dir", metavar="DIR", help="a campaign's output directory (hil campaign "
+                                                "run FILE --out DIR)")
     for q in (r, lst):
         q.add_argument("file", metavar="FILE.toml", help="campaign file (campaigns/*.toml)")
         q.add_argument("--only", action="append", default=[], metavar="GROUP",
@@ -396,6 +400,10 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
 
     from hil.campaign.model import CampaignError, load_campaign
 
+    if args.campaign_cmd == "report":
+        from hil.campaign.html import cmd_report
+
+        return cmd_report(args)
     if args.limit is not None and args.limit < 1:
         raise CampaignError(f"bad --limit {args.limit}: an integer >= 1 expected")
     camp = load_campaign(args.file).select(args.only, args.limit)
@@ -416,7 +424,11 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise CampaignError("bad --scheduler '': an address (tcp://HOST:8786) expected")
     out = Path(args.out)
     results = run_campaign(camp, out, jobs, args.scheduler, args.timeout_s)
+    from hil.campaign.html import write_html
+
+    report = write_html(results, out)
     print_summary(results, out, sys.stdout)
+    print(f"report: {report}")
     t = results["totals"]
     return 0 if t["passed"] == t["scenarios"] else 1
 
@@ -572,6 +584,9 @@ def _main(argv: list[str] | None) -> int:
     _add_diag(sub, targets)
     _add_ecu(sub, targets)
     _add_plot_compare(sub)
+    from hil.logtools import add_parser as _add_log
+
+    _add_log(sub, _Parser)
     _add_campaign(sub)
     b = sub.add_parser("bench", help="benchmark: lockstep speed, tick cost, realtime jitter")
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
@@ -655,6 +670,10 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         return _cmd_ecu(args)
     if args.cmd == "plot-compare":
         return _cmd_plot_compare(args)
+    if args.cmd == "log":
+        from hil.logtools import cmd_log
+
+        return cmd_log(args)
     if args.cmd == "campaign":
         return _cmd_campaign(args)
     if args.cmd == "bench":
