@@ -177,8 +177,9 @@ class EcuNode:
         self.stopped = False
         self.reset_requested = False  # set by the task watchdog: the MCU is being reset
         # the bench's probe of the ECU's RAM (``hil.targets.EcuProbe``): the drivers call it after
-        # each tick, outside the tick and its timing; the ECU itself never does
-        self.after_tick: Callable[[], None] | None = None
+        # each tick, outside the tick and its timing, with the tick's cost in ns (None where the
+        # tick was not timed); the ECU itself never does
+        self.after_tick: Callable[[int | None], None] | None = None
 
     def _has_uds_channel(self) -> bool:
         """The bus's DBCs give this ECU a UDS channel (a target without one has no server)."""

@@ -40,7 +40,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 from canlayer.framelog import FrameLog
-from firmware.common.executive import TASK_100MS_DIV
 from firmware.common.states import STATE_RUN
 from hil.config import RunConfig
 from hil.runner import run
@@ -129,7 +128,7 @@ def winch_tick_cost(duration_s: float = WINCH_TICK_S, profile: str = "testcase")
     predict_tick_* (without a solve) and solve_predict_tick_* (with one)}}``."""
     from hil.inprocess import build, run_loop
     from hil.targets import get_target
-    from hil.winch.mpc_check import SolveWatch
+    from hil.winch.mpc_check import SolveWatch, ran_prediction
 
     target = get_target("winch")
     out: dict = {"profile": profile, "simulated_s": duration_s}
@@ -144,9 +143,7 @@ def winch_tick_cost(duration_s: float = WINCH_TICK_S, profile: str = "testcase")
             solve = solved(app)
             if app.ecu_state != STATE_RUN:
                 return None
-            # the tick just run was tick_count - 1: its 100 ms task ran the heave prediction
-            predict = (app.cal.predict.enable and app.s_pred.ready
-                       and (ecu.executive.tick_count - 1) % TASK_100MS_DIV == 0)
+            predict = ran_prediction(app, ecu.tick_count)
             return {(True, True): "solve+predict", (True, False): "solve",
                     (False, True): "predict"}.get((bool(solve), bool(predict)), "tick")
 

@@ -552,7 +552,7 @@ def _ecu_tick(node: EcuNode, bus: can.BusABC, st: LoopStats, rx_ns: int,
     st.loop.add(rx_ns + time.perf_counter_ns() - t0)
     st.ticks += 1
     if node.after_tick is not None:
-        node.after_tick()  # a bench probe (hil.targets.EcuProbe): outside the tick's timing
+        node.after_tick(t1 - t0)  # a bench probe (hil.targets.EcuProbe): outside the timing
 
 
 def _polls(bus: can.BusABC) -> bool:

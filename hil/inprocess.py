@@ -44,6 +44,6 @@ def run_loop(ecu: EcuNode, plant: PlantNode, log: FrameLog | None = None) -> int
                         log.rx(o, k)
                     plant.on_frame(o, k)
                 if ecu.after_tick is not None:
-                    ecu.after_tick()
+                    ecu.after_tick(None)  # (not timed here)
         plant.integrate(k)
     return n

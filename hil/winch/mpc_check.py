@@ -13,6 +13,10 @@ line is one JSON object, flushed at once, so a run that crashes keeps what it re
   ECU's solver data (``cal.mpc``, ``cal.mpc_du_max_q20``);
 * ``{"kind": "solve", "solve": K, "tick": T, "theta": [...], "z": [...]}``: ``K`` counts the
   run's solves from 1; ``T`` is the ECU's tick count after the solve's tick;
+* ``{"kind": "cost", "solve": {...}, "predict": {...}, "solve_predict": {...}}`` when the
+  ECU's loop ends: the cost of the timed ticks (the drivers' ``executive``-plus-COM tick, as
+  ``task_1ms_*``) that ran a solve, the heave prediction's 100 ms task, or both
+  (``hil.timing.Histogram`` summaries, us); a crash loses these, not the samples;
 * ``{"kind": "end", "solves": N}`` when the ECU's loop ends.
 
 **Metrics** (:func:`mpc_metrics`; every key is None for a PID run, like ``hysteresis_width_v``
@@ -24,7 +28,10 @@ off a ramp):
   because their QP (digest) is not the one the run's calibration gives;
 * ``mpc_cost_gap_rel_max`` and ``mpc_cost_gap_rel_median``: the relative cost gap over the
   samples (below);
-* ``mpc_u0_err_max_v``: the largest ``|u_0 - u_0*|`` (V), the applied move's error.
+* ``mpc_u0_err_max_v``: the largest ``|u_0 - u_0*|`` (V), the applied move's error;
+* ``mpc_solve_tick_p50_us``, ``_p99_us``, ``_max_us``: the ticks that solved (the 10 ms
+  rate's work), ``predict_tick_*`` those whose 100 ms task ran the heave prediction,
+  ``solve_predict_tick_*`` those that did both; None where the run was not timed.
 
 **The gap.** For a sample, ``theta = theta_q / 2^16`` and the ECU's own box ``lo .. hi``
 (``fgm.rate_box`` from the previous move, ``theta_q[1]`` in Q16, and the calibration's
@@ -56,6 +63,7 @@ from typing import IO, Any
 import numpy as np
 
 from firmware.common.blocks.fgm import FgmParams, rate_box
+from firmware.common.executive import TASK_100MS_DIV
 from firmware.node import EcuNode
 from firmware.winch.calibration import CONTROLLER_MPC, build_calibration, mpc_spec
 from firmware.winch.mpc_design import (
@@ -68,13 +76,24 @@ from firmware.winch.mpc_design import (
     theta_cost_matrix,
 )
 from hil.targets import EcuProbe
+from hil.timing import Histogram
 
 SAMPLES_FILE = "mpc_samples.jsonl"
 SAMPLE_EVERY = 100  # every 100th solve: one a second (a solve every 10 ms)
 J_FLOOR = 1e-9
 
+COST_BUCKETS = {"solve": "mpc_solve_tick", "predict": "predict_tick",
+                "solve_predict": "solve_predict_tick"}
 KEYS = ("mpc_iters", "mpc_solves", "mpc_cost_samples", "mpc_cost_skipped",
-        "mpc_cost_gap_rel_max", "mpc_cost_gap_rel_median", "mpc_u0_err_max_v")
+        "mpc_cost_gap_rel_max", "mpc_cost_gap_rel_median", "mpc_u0_err_max_v",
+        *(f"{key}_{q}_us" for key in COST_BUCKETS.values() for q in ("p50", "p99", "max")))
+
+
+def ran_prediction(app: Any, tick_count: int) -> bool:
+    """Whether the tick just run (``tick_count - 1``) ran the heave prediction in its 100 ms
+    task (from the ECU's RAM: the predictor on and past its first transform)."""
+    return bool(app.cal.predict.enable and app.s_pred.ready
+                and (tick_count - 1) % TASK_100MS_DIV == 0)
 
 
 def qp_digest(p: FgmParams, du_max_q20: int) -> str:
@@ -113,15 +132,23 @@ class MpcRecorder:
         self._solved = SolveWatch()
         self._cal: object = None
         self._f: IO[str] | None = path.open("w", encoding="utf-8")
+        self.cost = {bucket: Histogram() for bucket in COST_BUCKETS}
 
     def _line(self, obj: dict) -> None:
         if self._f is not None:
             self._f.write(json.dumps(obj, separators=(",", ":")) + "\n")
             self._f.flush()
 
-    def __call__(self) -> None:
+    def __call__(self, task_ns: int | None = None) -> None:
         app = self.node.app
-        if not self._solved(app):
+        solved = self._solved(app)
+        if task_ns is not None:
+            predicted = ran_prediction(app, self.node.tick_count)
+            if solved or predicted:
+                bucket = "solve_predict" if solved and predicted else (
+                    "solve" if solved else "predict")
+                self.cost[bucket].add(task_ns)
+        if not solved:
             return
         self.solves += 1
         if self.solves % self.every:
@@ -138,6 +165,7 @@ class MpcRecorder:
 
     def close(self) -> None:
         if self._f is not None:
+            self._line({"kind": "cost", **{b: h.summary("tick") for b, h in self.cost.items()}})
             self._line({"kind": "end", "solves": self.solves})
             self._f.close()
             self._f = None
@@ -223,6 +251,11 @@ def mpc_metrics(rundir: Path, values: Mapping[str, Any]) -> dict:
             g, e = ref.gap(rec["theta"], rec["z"])
             gaps.append(g)
             u0_err.append(abs(e))
+        elif kind == "cost":
+            for bucket, key in COST_BUCKETS.items():
+                h = rec.get(bucket) or {}
+                for q in ("p50", "p99", "max"):
+                    out[f"{key}_{q}_us"] = h.get(f"tick_{q}_us")
         elif kind == "end":
             solves = rec["solves"]
     out.update({

@@ -65,9 +65,15 @@ def test_an_mpc_run_reports_its_solves_against_the_float_optimum(
     assert solve_ok(m["mpc_cost_gap_rel_median"], 0.0)
     assert solve_ok(m["mpc_cost_gap_rel_max"], m["mpc_u0_err_max_v"])
     lines = read_samples(out / SAMPLES_FILE)
-    assert [r["kind"] for r in lines] == ["qp"] + ["solve"] * m["mpc_cost_samples"] + ["end"]
+    assert [r["kind"] for r in lines] == (["qp"] + ["solve"] * m["mpc_cost_samples"]
+                                          + ["cost", "end"])
     assert lines[-1]["solves"] == m["mpc_solves"]
     assert set(KEYS) <= set(json.loads((out / "metrics.json").read_text()))
+    # the solve ticks' cost, timed by the driver around each tick (3 s: no prediction yet)
+    assert lines[-2]["solve"]["tick_n"] + lines[-2]["solve_predict"]["tick_n"] == m["mpc_solves"]
+    assert 0 < m["mpc_solve_tick_p50_us"] <= m["mpc_solve_tick_p99_us"] <= m[
+        "mpc_solve_tick_max_us"]
+    assert m["predict_tick_p50_us"] is None  # the predictor's first transform is at 12.8 s
 
 
 def test_more_iterations_close_the_gap(tmp_path: Path, mpc_run: tuple[dict, Path]) -> None:
@@ -149,6 +155,7 @@ def test_samples_of_another_qp_are_skipped_and_a_torn_line_is_dropped(
     (tmp_path / SAMPLES_FILE).write_text("\n".join([json.dumps(header), *lines[1:-1],
                                                     lines[-1][:7]]) + "\n")
     m = mpc_metrics(tmp_path, resolve(MPC))
-    assert m["mpc_cost_skipped"] == len(lines) - 2 and m["mpc_cost_samples"] == 0
+    solves = [json.loads(x) for x in lines if '"kind":"solve"' in x]
+    assert m["mpc_cost_skipped"] == len(solves) and m["mpc_cost_samples"] == 0
     assert m["mpc_cost_gap_rel_max"] is None
-    assert m["mpc_solves"] == json.loads(lines[-2])["solve"]  # no end line: the last sample
+    assert m["mpc_solves"] == solves[-1]["solve"]  # no end line: the last sample
