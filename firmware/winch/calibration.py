@@ -388,6 +388,30 @@ def _predict(v: Mapping[str, float | int], mpc_reach_ms: int) -> PredictParams:
     )
 
 
+def check_mpc_bounds(v: Mapping[str, float | int]) -> None:
+    """The MPC plans its moves inside ``+-u_max_v``; refuse bounds the chain after it cannot
+    deliver (the plan would be clipped without the MPC knowing): beyond the gain correction's
+    table, or beyond the valve's output limits once the gain and dead-band corrections are
+    applied (the dither apart: it touching a limit is no planned move)."""
+    u = float(v["u_max_v"])
+    gain = bool(v["linearize_enable"] and v["gain_correction_enable"])
+    if gain and u > GAIN_AXIS_V:
+        raise CalibrationError(
+            f"u_max_v = {u:g} V: the MPC's voltage bound is beyond the gain correction's table "
+            f"(+-{GAIN_AXIS_V:g} V), which would clip its moves; lower u_max_v")
+    corrected = inverse_gain_v(u, v) if gain else u
+    if v["linearize_enable"] and v["deadband_enable"]:
+        lo, hi = v["deadband_lo_v"] - corrected, v["deadband_hi_v"] + corrected
+    else:
+        mid = (v["deadband_lo_v"] + v["deadband_hi_v"]) / 2
+        lo, hi = mid - corrected, mid + corrected
+    if lo < v["valve_min_v"] or hi > v["valve_max_v"]:
+        raise CalibrationError(
+            f"u_max_v = {u:g} V: the MPC's voltage bound needs {lo:.2f} .. {hi:.2f} V at the "
+            f"valve, beyond valve_min_v .. valve_max_v = {v['valve_min_v']:g} .. "
+            f"{v['valve_max_v']:g} V, which would clip its moves; lower u_max_v")
+
+
 def mpc_spec(v: Mapping[str, float | int]) -> MpcSpec:
     """The MPC's design input from resolved calibration values (the firmware's QP)."""
     return MpcSpec(
@@ -408,6 +432,8 @@ def build_calibration(overrides: Mapping[str, object] | None = None) -> WinchCal
     # the MPC's parameter range: speeds up to the encoder's plausibility limit, voltages up to
     # the output bound, reference errors up to MPC_E_MAX_REV (the app saturates to these)
     mpc_range = ThetaRange(w_rps=v["encoder_max_rps"], u_v=v["u_max_v"], e_rev=MPC_E_MAX_REV)
+    if v["winch_controller"] == CONTROLLER_MPC:
+        check_mpc_bounds(v)
     try:
         qp = design(mpc_spec(v), mpc_range)
     except MpcDesignError as exc:

@@ -98,6 +98,19 @@ def test_the_prediction_buffer_must_cover_the_horizon() -> None:
         build_calibration({**MPC, "predict_min_window_s": 100.0})
 
 
+@pytest.mark.parametrize(("sets", "needle"), [
+    ({"u_max_v": 5.0}, "beyond the gain correction's table"),
+    ({"u_max_v": 5.0, "gain_correction_enable": 0}, "-0.63 .. 12.12 V at the valve"),
+    ({"valve_max_v": 9.0}, "2.26 .. 9.23 V at the valve"),
+])
+def test_mpc_bounds_the_valve_cannot_deliver_are_refused_when_built(sets, needle) -> None:
+    """The MPC's voltage bound through the gain and dead-band corrections must stay within
+    the valve's limits (else its planned moves are clipped unseen); the PID is not checked."""
+    with pytest.raises(CalibrationError, match=needle.replace(".", r"\.")):
+        build_calibration({**MPC, **sets})
+    build_calibration(sets)  # the PID
+
+
 def test_the_prediction_error_is_measured_against_the_heave_that_came() -> None:
     """Frames every 100 ms predicting heave(k + H) + a known error, in chunks smaller than the
     horizon's wait (predictions carried to the next chunk)."""
