@@ -1,7 +1,7 @@
 """``hil``: the bench's command line (``hil run``, ``hil identify``, ``hil characterize``,
 ``hil bench``, ``hil bound``, ``hil busload``, ``hil params``, ``hil plant-params``,
 ``hil image``, ``hil flash``, ``hil diag``, ``hil plot-compare``, ``hil log``,
-``hil campaign``).
+``hil campaign``, ``hil replay``).
 
 User errors print one ``error: ...`` line and exit with status 2, never a traceback.
 """
@@ -588,6 +588,9 @@ def _main(argv: list[str] | None) -> int:
 
     _add_log(sub, _Parser)
     _add_campaign(sub)
+    from hil.replay import add_parser as _add_replay
+
+    _add_replay(sub)
     b = sub.add_parser("bench", help="benchmark: lockstep speed, tick cost, realtime jitter")
     b.add_argument("--duration", type=float, default=10.0, help="lockstep run length (s)")
     b.add_argument("--realtime-duration", type=float, default=60.0, help="realtime run (s)")
@@ -676,6 +679,10 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
         return cmd_log(args)
     if args.cmd == "campaign":
         return _cmd_campaign(args)
+    if args.cmd == "replay":
+        from hil.replay import cmd_replay
+
+        return cmd_replay(args)
     if args.cmd == "bench":
         from hil.benchmark import WINCH_TICK_S, run_bench
         from hil.config import MAX_DURATION_S, RunError
