@@ -66,8 +66,10 @@ from hil.config import RunConfig, RunError, validate
 TOP_KEYS = {"campaign", "defaults", "scenario"}
 CAMPAIGN_KEYS = {"name", "seed", "description"}
 SCENARIO_KEYS = {"name", "target", "profile", "duration_s", "seed", "sets", "plant", "faults",
-                 "options", "verdicts", "timeout_s", "matrix", "tolerances"}
-DEFAULT_KEYS = SCENARIO_KEYS - {"name", "matrix", "tolerances"}
+                 "options", "verdicts", "timeout_s", "matrix", "tolerances", "replay",
+                 "signal_tol"}
+DEFAULT_KEYS = SCENARIO_KEYS - {"name", "matrix", "tolerances", "replay"}
+REPLAY_REFUSES = ("plant", "faults", "matrix", "tolerances")  # a replay has no plant
 RUN_OPTIONS = ("mode", "transport", "rt", "can_fd")  # RunConfig fields
 MATRIX_CORE = ("seed", "profile", "duration_s", "fault")
 DEFAULT_TRANSPORT = "virtual"
@@ -176,6 +178,8 @@ class Scenario:
     verdicts: list[Verdict] = field(default_factory=list)
     timeout_s: float | None = None
     tolerances: dict[str, float] = field(default_factory=dict)
+    replay: str | None = None  # a recorded log replayed into a lone ECU (hil.replay)
+    signal_tol: dict[str, float] = field(default_factory=dict)  # the replay's tolerances
 
     def default_timeout_s(self) -> float:
         return 60.0 + 20.0 * self.duration_s
@@ -217,8 +221,23 @@ class Scenario:
         for o in get_target(self.target).options:
             if o.name in self.options:
                 sets.setdefault(o.param, self.options[o.name])
-        return {"profile": self.profile, "duration_s": self.duration_s, "seed": self.seed,
-                "sets": sets, "plant": dict(self.plant), "faults": list(self.faults)}
+        out = {"profile": self.profile, "duration_s": self.duration_s, "seed": self.seed,
+               "sets": sets, "plant": dict(self.plant), "faults": list(self.faults)}
+        if self.replay is not None:
+            out["replay"] = self.replay
+            out["signal_tol"] = dict(self.signal_tol)
+        return out
+
+    def replay_spec(self) -> dict | None:
+        """The worker's replay (hil.replay.ReplayInput's fields and the log), None for a run."""
+        if self.replay is None:
+            return None
+        from hil.targets import get_target
+
+        opts = {o.name: str(self.options[o.name]) for o in get_target(self.target).options
+                if o.name in self.options}
+        return {"log": self.replay, "target": self.target, "sets": dict(self.sets),
+                "options": opts, "signal_tol": dict(self.signal_tol)}
 
 
 @dataclass
@@ -336,7 +355,7 @@ class _Loader:
         merged: dict[str, Any] = {}
         for key in DEFAULT_KEYS:
             d, e = defaults.get(key), entry.get(key)
-            if key in ("sets", "plant", "options"):
+            if key in ("sets", "plant", "options", "signal_tol"):
                 merged[key] = {**self._table("[defaults]", key, d or {}),
                                **self._table(where, key, e or {})}
             else:
@@ -359,11 +378,13 @@ class _Loader:
         timeout = merged["timeout_s"]
         if timeout is not None and (not _is_number(timeout) or not timeout > 0):
             raise self.err(where, f"timeout_s: seconds > 0 expected, got {timeout!r}")
+        replay = self._replay(where, entry, merged)
         base = Scenario(name=group, group=group, target=str(target), profile=merged["profile"],
                         duration_s=float(dur), seed=sd, sets=merged["sets"],
                         plant=merged["plant"], faults=merged["faults"],
                         options=merged["options"], verdicts=verdicts,
-                        timeout_s=None if timeout is None else float(timeout))
+                        timeout_s=None if timeout is None else float(timeout),
+                        replay=replay, signal_tol=merged["signal_tol"])
         combos = self.matrix(where, base, self._table(where, "matrix", entry.get("matrix", {})))
         draws = self.tolerances(where, index, campaign_seed,
                                 self._table(where, "tolerances", entry.get("tolerances", {})))
@@ -377,6 +398,24 @@ class _Loader:
                 self.check(s)
                 out.append(s)
         return out
+
+    def _replay(self, where: str, entry: dict, merged: dict) -> str | None:
+        """A replay scenario's log (relative to the campaign file), None for a run."""
+        if "replay" not in entry:
+            if entry.get("signal_tol"):
+                raise self.err(where, "signal_tol: only a replay scenario takes it")
+            return None
+        log = entry["replay"]
+        if not isinstance(log, str) or not log.strip():
+            raise self.err(where, f"replay: the path of a candump -L log expected, got {log!r}")
+        for key in REPLAY_REFUSES:
+            if entry.get(key) or merged.get(key):
+                raise self.err(where, f"{key}: a replay scenario takes none (the log holds "
+                                      "the plant's frames)")
+        path = Path(log) if Path(log).is_absolute() else self.path.parent / log
+        if not path.is_file():
+            raise self.err(where, f"replay: no such log {path}")
+        return str(path.resolve())
 
     def matrix(self, where: str, base: Scenario, matrix: dict) -> list[Scenario]:
         if not matrix:
@@ -476,6 +515,13 @@ class _Loader:
             t = get_target(s.target)
         except TargetError as exc:
             raise self.err(where, f"target: {exc}") from None
+        if s.replay is not None:
+            from hil.replay import resolve_tolerances
+
+            try:
+                resolve_tolerances(t.bus_spec(), t.ecu.node, s.signal_tol)
+            except RunError as exc:
+                raise self.err(where, f"signal_tol: {exc}") from None
         if s.plant and t.plant.params is None:
             raise self.err(where, f"plant: target {s.target} declares no plant parameters")
         for key, value in s.plant.items():

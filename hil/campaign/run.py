@@ -383,7 +383,7 @@ def run_campaign(camp: Campaign, out: Path, jobs: int, scheduler: str | None = N
     for s in camp.scenarios:
         sdir = (out / "scenarios" / dirs[s.name]).resolve()
         specs.append({"name": s.name, "config": asdict(s.run_config(str(sdir))),
-                      "out_dir": str(sdir), "pythonpath": root,
+                      "out_dir": str(sdir), "pythonpath": root, "replay": s.replay_spec(),
                       "timeout_s": timeout_s or s.timeout_s or s.default_timeout_s()})
     started = datetime.now(UTC).isoformat(timespec="seconds")
     t0 = time.monotonic()

@@ -1,7 +1,9 @@
 """One campaign scenario in a process of its own: ``python -m hil.campaign.worker DIR``.
 
 Reads ``DIR/scenario.json`` (a :class:`hil.config.RunConfig`), runs it with
-:func:`hil.runner.run` into DIR (``metrics.json`` and the rest), and exits as ``hil run`` does:
+:func:`hil.runner.run` into DIR (``metrics.json`` and the rest), or, for a replay scenario
+(``"replay"``), replays its log into a lone ECU (``hil.replay``: ``replay.json``,
+``replayed.log``, the summary as ``metrics.json``), and exits as ``hil run`` does:
 0 done, 1 the run failed (one ``error:`` line on stderr), 2 bad input, 130 interrupted
 (SIGTERM: the runner stops its nodes and writes the partial results). Anything else raised is
 a crash: a traceback on stderr and exit status 1.
@@ -46,7 +48,10 @@ def main(argv: list[str]) -> int:
     if hook == "die":
         os.kill(os.getpid(), signal.SIGKILL)
     try:
-        run(cfg)
+        if spec.get("replay"):
+            _replay(spec["replay"], rundir)
+        else:
+            run(cfg)
     except KeyboardInterrupt:
         return 130
     except RunError as exc:
@@ -55,6 +60,19 @@ def main(argv: list[str]) -> int:
     if hook == "crash":
         raise RuntimeError(f"test hook: scenario {spec['name']} crashed after its run")
     return 0
+
+
+def _replay(r: dict, rundir: Path) -> None:
+    """A replay scenario: ``hil.replay`` into DIR (replay.json, replayed.log); its summary
+    keys are the scenario's metrics (``metrics.json``), which the verdicts judge."""
+    from hil.replay import ReplayInput, replay
+
+    inp = ReplayInput(target=r["target"], sets=r["sets"], options=r["options"],
+                      signal_tol=r["signal_tol"])
+    result = replay(r["log"], inp, rundir)
+    metrics = {**result["summary"], "dtcs": result["ecu"]["dtcs"],
+               "final_state": result["ecu"]["final_state"]}
+    (rundir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
 
 
 def _interrupt(signum, frame):  # type: ignore[no-untyped-def]
