@@ -41,6 +41,11 @@ into a list), OP one of
 here, never evaluated as Python. An ordering op needs a number; a value that is not a number
 (``None``) then fails it.
 
+A replay scenario (``replay = "LOG"``, relative to the campaign file; ``signal_tol = {Name =
+tol}``) replays a recorded log into a lone ECU (``hil.replay``) instead of running: it takes
+no ``plant``, ``faults``, ``matrix`` or ``tolerances``, and its verdicts judge the replay's
+summary keys (``replay_mismatches``, ``replay_max_diff_<Signal>``, ...).
+
 Expanded names: ``group`` alone, ``group[seed=3,profile=staircase]`` for a matrix, ``group#07``
 for a draw (``group[seed=3]#07`` for both). Draw ``d`` of entry ``i`` comes from
 ``numpy.random.default_rng([campaign seed, tolerances seed, i, d])``, the parameters in file
