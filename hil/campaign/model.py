@@ -502,3 +502,18 @@ class _Loader:
 def load_campaign(path: str | Path) -> Campaign:
     """Read, expand and check a campaign file (CampaignError: one line)."""
     return _Loader(Path(path)).load()
+
+
+def make_scenario(entry: dict, file: str = "hil_scenario") -> Scenario:
+    """One scenario from a ``[[scenario]]`` table's keys (``name`` optional, no ``matrix`` or
+    ``tolerances``), checked as a campaign file's are (CampaignError: one line naming
+    ``file``, the scenario and the key). The pytest plugin's ``hil_scenario`` builds its
+    scenarios here."""
+    loader = _Loader(Path(file))
+    entry = {"name": "scenario", **entry}
+    group = entry["name"]
+    where = f"scenario {group!r}"
+    if not isinstance(group, str) or not NAME_RE.fullmatch(group):
+        raise loader.err(where, f"name: letters, digits, _ . - expected, got {group!r}")
+    loader._known(entry, SCENARIO_KEYS - {"matrix", "tolerances"}, where)
+    return loader.expand(0, group, where, {}, entry, 0)[0]

@@ -369,22 +369,27 @@ def _hold_signals() -> None:
         signal.signal(s, signal.SIG_IGN)
 
 
+def scenario_spec(s: Scenario, out_dir: Path, timeout_s: float | None = None) -> dict:
+    """What :func:`run_scenario_process` runs: the scenario's configuration into ``out_dir``
+    (resolved), this checkout on the worker's PYTHONPATH, the timeout (``timeout_s``, else the
+    scenario's own, else its default)."""
+    import hil
+
+    sdir = Path(out_dir).resolve()
+    return {"name": s.name, "config": asdict(s.run_config(str(sdir))), "out_dir": str(sdir),
+            "pythonpath": str(Path(hil.__file__).resolve().parents[1]),
+            "timeout_s": timeout_s or s.timeout_s or s.default_timeout_s()}
+
+
 def run_campaign(camp: Campaign, out: Path, jobs: int, scheduler: str | None = None,
                  timeout_s: float | None = None, stream: TextIO = sys.stderr) -> dict:
     """Run every scenario; write the reports; return results.json's content (RunInterrupted
     after writing them, if interrupted)."""
-    import hil
-
     _prepare_out(out)
     dirs = dir_names(camp)
     by_name = {s.name: s for s in camp.scenarios}
-    specs = []
-    root = str(Path(hil.__file__).resolve().parents[1])
-    for s in camp.scenarios:
-        sdir = (out / "scenarios" / dirs[s.name]).resolve()
-        specs.append({"name": s.name, "config": asdict(s.run_config(str(sdir))),
-                      "out_dir": str(sdir), "pythonpath": root,
-                      "timeout_s": timeout_s or s.timeout_s or s.default_timeout_s()})
+    specs = [scenario_spec(s, out / "scenarios" / dirs[s.name], timeout_s)
+             for s in camp.scenarios]
     started = datetime.now(UTC).isoformat(timespec="seconds")
     t0 = time.monotonic()
     records: dict[str, dict] = {}
