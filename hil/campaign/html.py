@@ -204,8 +204,12 @@ def group_distributions(scenarios: list[dict], group: str, files_dir: Path, inde
     for n0 in range(0, len(drawn), PER_FIGURE):
         chunk = drawn[n0:n0 + PER_FIGURE]
         rows = -(-len(chunk) // 3)
-        fig = Figure(figsize=(12.0, 2.6 * rows + 0.6), layout="constrained")
+        height = 2.6 * rows + 0.6
+        fig = Figure(figsize=(12.0, height))
         FigureCanvasAgg(fig)
+        # fixed margins: a constrained layout took half of a campaign report's time
+        fig.subplots_adjust(left=0.05, right=0.99, bottom=0.4 / height, top=1 - 0.75 / height,
+                            wspace=0.22, hspace=0.55)
         axes = fig.subplots(rows, 3, squeeze=False).ravel()
         for ax, key in zip(axes, chunk, strict=False):
             vs = np.asarray(values[key])
@@ -217,7 +221,7 @@ def group_distributions(scenarios: list[dict], group: str, files_dir: Path, inde
                 ax.axvline(lim, color="#c44e52", ls="--", lw=1.5,
                            label=f"limit {op} {lim:.4g}" if i < 4 else None)
             if key in limits:
-                ax.legend(fontsize=7, loc="best")
+                ax.legend(fontsize=7, loc="upper right")
             ax.set_title(key, fontsize=9, loc="left")
             ax.set_ylabel("scenarios", fontsize=8)
             ax.tick_params(labelsize=7)
