@@ -20,9 +20,10 @@ task (:func:`predict_update`), integer-only:
    peak matched to no mode takes a free slot (its estimates cleared), and a mode left without
    a peak is dropped. A mode keeps its phase accumulator when its frequency changes, so its
    amplitude and phase estimates stay valid at the switch. Then the next transform starts.
-3. **Amplitudes and phases**: one RLS (``firmware.common.blocks.rls``, forgetting over
-   ``memory_s``) of ``theta = (b, a_1, c_1, .., a_M, c_M)`` on the regressor ``(1, cos phi_1,
-   sin phi_1, ..)``, all modes jointly (modes a few hundredths of a hertz apart are far from
+3. **Amplitudes and phases**: one Kalman filter (the RLS block, ``firmware.common.blocks.rls``,
+   in its random-walk form: no forgetting, ``predict_walk`` added to ``P``'s diagonal) of
+   ``theta = (b, a_1, c_1, .., a_M, c_M)`` on the regressor ``(1, cos phi_1, sin phi_1, ..)``,
+   all modes jointly (modes a few hundredths of a hertz apart are far from
    orthogonal over a memory of seconds: estimated one by one they lag; measured, 8 cm against
    0.2 mm on the test case). The cosines and sines (Q14) come from the sine table by linear
    interpolation (1/256 turn steps alone would cost 1.2 % of the amplitude). A mode without a
@@ -37,11 +38,11 @@ measured slope ``v`` over the last 100 ms and the model's curvature::
 
 so the model's errors in level and slope, its largest, never reach the prediction, and with a
 perfect model it is exact. (Measured on the test case, 300 ms ahead: the model alone 6.3 cm
-RMS, anchored at the sample 4.7, with the measured slope 0.5; a linear extrapolation 1.4.) It
-reads the table
-by linear interpolation for any time in the next ``buffer_ms`` (the prediction buffer), holding
-its end beyond. Until the first transform has run, :func:`predict_heave` is not ``ready`` and
-the caller keeps the newest sample (the delay line's behaviour).
+RMS, anchored at the sample 4.7, with the measured slope 0.5 fed directly and 0.63 in a HIL
+run; a linear extrapolation 1.4.) It reads the table by linear interpolation for any time in
+the next ``buffer_ms`` (the prediction buffer), holding its end beyond. Until the first
+transform has run the state is not ``ready``: the caller then uses
+:func:`extrapolate_heave`, the same without the curvature.
 
 Formats: heave m Q11 (the bus's), amplitudes Q24 m (the RLS block's ``theta``; ``+-16 m``),
 phases in 31-bit turns (one turn = 2^31, so that the per-mode lists hold I32 items),

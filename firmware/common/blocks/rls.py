@@ -1,11 +1,15 @@
 """Recursive least squares with forgetting, in fixed point, with covariance protection.
 
-Model ``y = phi' theta + e`` with ``n`` parameters (2 or 3 here). One update::
+Model ``y = phi' theta + e`` with ``n`` parameters (2 or 3 for the throttle's friction, 7 for
+the winch's heave modes). One update::
 
     P phi, den = lambda + phi' P phi, K = P phi / den
     theta += K (y - phi' theta)                 then clamped to [theta_lo, theta_hi]
     P = (P - K (P phi)') / lambda               forgetting frozen while trace(P) > trace_max
     P_ii clamped to [p_min, p_max], |P_ij| <= sqrt(P_ii P_jj)
+
+or, in the Kalman form (``walk_q30 > 0``, with ``lambda = 1``: a random walk of ``theta``),
+``walk`` added to each ``P_ii`` before its clamp instead of the forgetting.
 
 Formats: ``theta`` and ``y`` Q24 (of the estimate's unit, A for the throttle), ``phi`` Q14
 (so +-1 is exact), ``P`` Q30 (dimensionless: ``theta`` and ``y`` share a unit), ``lambda``
@@ -24,7 +28,10 @@ Covariance protection, the fixed-point RLS practice (REFERENCE section 6):
 
 Widths: ``|P_ij| <= p_max <= 2^30`` and ``|phi| <= 2^14``, so ``P phi`` (n <= 3 terms, shifted
 by 14) is under 2^32 and ``P phi << 30`` under 2^62; ``K <= 2^31`` (``|K_i| <= |P phi_i| / den``
-with ``den >= lambda``); ``e`` is clamped to ``+-E_MAX_Q24`` (16 units) so ``K e < 2^59``.
+with ``den >= lambda``); ``e`` is clamped to ``+-E_MAX_Q24`` (16 units) so ``K e < 2^59``. For
+``n`` up to 7 the same holds when ``p_max <= 2^28`` (the winch's 0.25): ``P phi <= n p_max``
+stays under 2^31, and the P update's ``K_i (P phi)_j <= (n p_max)^2 2^60 / lambda`` under 2^62
+(``firmware/winch/calibration.py``, ``PREDICT_P_MAX``).
 """
 # fxp: tick
 
