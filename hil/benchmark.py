@@ -14,6 +14,11 @@
   wake-up latency of both, the realtime factor (should be ~1), with the real-time means
   (``--rt auto``: ``realtime``) and without them (``--rt off``: ``realtime_rt_off``); ``--rt``
   of ``hil bench`` picks one or both (default);
+* the host's own floor (``host_floor``, :mod:`hil.hostfloor`): a bare 1 ms loop on each node's
+  CPU with the same real-time means, no work, for the realtime duration: its lateness, stalls
+  over 500 us, lost periods, and the stalls that hit both CPUs at once (the machine, not the
+  bench); ``hil bench --only host-floor`` runs this part alone, ``--only realtime`` this part
+  and the realtime runs;
 * the winch's firmware tick with the PID and with the MPC (``winch_tick_us``,
   :func:`winch_tick_cost`): in this process, a real ``WinchApp`` on the winch's bus with the
   plant's real frames (``hil.inprocess``, the ``testcase`` heave), ``executive.tick()`` timed
@@ -57,7 +62,7 @@ TARGET_WINCH_SOLVE_TICK_P99_US = 1000.0  # a tick that solves must end within it
 BREAKDOWN_S = 2.0  # simulated seconds of the in-process breakdown
 WINCH_TICK_S = 30.0  # simulated seconds of the winch's tick cost, per controller (the heave
 # prediction's first transform is at 12.8 s: its ticks are in the last 17 s)
-BENCH_ONLY = ("all", "winch-tick", "winch-realtime")
+BENCH_ONLY = ("all", "winch-tick", "winch-realtime", "realtime", "host-floor")
 
 
 def _log(text: str) -> None:
@@ -207,6 +212,13 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
         return {"winch_realtime": wrt,
                 "machine": {**machine_before, "load_average_after": _loadavg()},
                 "targets": {"winch_realtime_mpc_misses_le_pid": _misses_target(wrt)}}
+    if only in ("realtime", "host-floor"):
+        machine_before = _machine()
+        rec = {"host_floor": _host_floor(realtime_duration_s)}
+        if only == "realtime":
+            rec.update(_realtime_runs(realtime_duration_s, rt, f"bench-{os.getpid()}", out))
+        return {**rec, "machine": {**machine_before, "load_average_after": _loadavg()},
+                "targets": _realtime_targets(rec)}
     if only == "winch-tick":
         machine_before = _machine()
         winch = winch_tick_cost(winch_duration_s)
@@ -228,12 +240,8 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
                                     f"{out}/lockstep_{name}", ("task_1ms_p99_us",), sets=sets)
     breakdown = _breakdown(ls, lv)
     winch = winch_tick_cost(winch_duration_s)
-    realtime = {}
-    for mode in BENCH_RT[rt]:
-        name = "realtime" if mode == "auto" else f"realtime_rt_{mode}"
-        _, realtime[name] = _bench_run("sine", "realtime", realtime_duration_s,
-                                       f"{channel}-{name}", f"{out}/{name}", _REALTIME_KEYS,
-                                       rt=mode)
+    floor = _host_floor(realtime_duration_s)
+    realtime = _realtime_runs(realtime_duration_s, rt, channel, out)
 
     rt_factor = ls.get("realtime_factor")
     task_med = ls.get("task_1ms_median_us")
@@ -258,8 +266,55 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
     targets["winch_mpc_solve_tick_p99_us"] = _winch_target(winch)
     wrt = winch_realtime(realtime_duration_s, channel, out)
     targets["winch_realtime_mpc_misses_le_pid"] = _misses_target(wrt)
-    if "realtime" in realtime:
-        r = realtime["realtime"]
+    targets.update(_realtime_targets({"host_floor": floor, **realtime}))
+    return {
+        "lockstep": ls_report,
+        "lockstep_virtual": lv_report,
+        "lockstep_estimator_off": adapt["estimator_off"],
+        "lockstep_adaptive": adapt["adaptive"],
+        "breakdown": breakdown,
+        "winch_tick_us": winch,
+        "host_floor": floor,
+        **realtime,
+        "winch_realtime": wrt,
+        "machine": {**machine_before, "load_average_after": _loadavg()},
+        "targets": targets,
+    }
+
+
+def _host_floor(duration_s: float) -> dict:
+    from hil.hostfloor import host_floor
+
+    _log(f"host floor: a bare 1 ms loop per node CPU, {duration_s:g} s")
+    floor = host_floor(duration_s)
+    _log(f"host floor done: periods lost ecu {floor['ecu']['periods_lost']}, plant "
+         f"{floor['plant']['periods_lost']}; stalls on both CPUs at once "
+         f"{floor['coincident_stalls']}")
+    return floor
+
+
+def _realtime_runs(duration_s: float, rt: str, channel: str, out: str) -> dict:
+    """The throttle's realtime run with the real-time means (``realtime``) and/or without
+    them (``realtime_rt_off``), as ``rt`` says."""
+    realtime = {}
+    for mode in BENCH_RT[rt]:
+        name = "realtime" if mode == "auto" else f"realtime_rt_{mode}"
+        _, realtime[name] = _bench_run("sine", "realtime", duration_s, f"{channel}-{name}",
+                                       f"{out}/{name}", _REALTIME_KEYS, rt=mode)
+    return realtime
+
+
+def _realtime_targets(rec: dict) -> dict:
+    """Issue 7's realtime targets on the run with the means, and the host floor's lost
+    periods beside them (a node cannot lose fewer than a bare loop on its CPU)."""
+    targets = {}
+    floor = rec.get("host_floor")
+    if floor:
+        targets["host_floor_periods_lost_ecu_cpu"] = _target(
+            "== 0 (a bare loop on the ECU's CPU, the same means: the floor under the ECU's "
+            "misses)", floor["ecu"]["periods_lost"], lambda v: v == 0)
+    r = rec.get("realtime")
+    if r:
         targets["realtime_deadline_misses_ecu"] = _target("== 0", r.get("deadline_misses_ecu"),
                                                           lambda v: v == 0)
         targets["realtime_period_jitter_p99_us"] = _target(
@@ -268,18 +323,7 @@ def run_bench(duration_s: float = 10.0, realtime_duration_s: float = 60.0,
         targets["realtime_period_jitter_max_us"] = _target(
             f"<= {TARGET_RT_MAX_JITTER_US:g}", r.get("period_jitter_max_us"),
             lambda v: v <= TARGET_RT_MAX_JITTER_US)
-    return {
-        "lockstep": ls_report,
-        "lockstep_virtual": lv_report,
-        "lockstep_estimator_off": adapt["estimator_off"],
-        "lockstep_adaptive": adapt["adaptive"],
-        "breakdown": breakdown,
-        "winch_tick_us": winch,
-        **realtime,
-        "winch_realtime": wrt,
-        "machine": {**machine_before, "load_average_after": _loadavg()},
-        "targets": targets,
-    }
+    return targets
 
 
 def _target(text: str, value: float | int | None, ok: Callable[[float], bool]) -> dict:

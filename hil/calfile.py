@@ -103,3 +103,34 @@ def read_calibration(path: Path, params: ParamSet, what: str = "calibration") ->
             raise CalibrationError(f"{path}: {exc}") from None
         out[key] = raw
     return out
+
+
+def cal_option(path: str | None, target: Any) -> dict[str, Any]:
+    """``--cal FILE`` of a command for ``target`` (a ``hil.targets`` Target): the file's values,
+    {} without one (RunError naming the option: a missing, malformed or refused file)."""
+    from hil.config import RunError
+
+    if path is None:
+        return {}
+    try:
+        return read_calibration(Path(path), target.ecu.params)
+    except CalibrationError as exc:
+        raise RunError(f"--cal {exc}") from None
+
+
+def plant_option(path: str | None, target: Any) -> dict[str, Any]:
+    """``--plant FILE``: the plant file's values, checked one by one and then by the plant's
+    cross rules (RunError naming the option and the file); {} without one."""
+    from hil.config import RunError
+
+    if path is None:
+        return {}
+    try:
+        plant = read_calibration(Path(path), target.plant.params, what="plant")
+    except CalibrationError as exc:
+        raise RunError(f"--plant {exc}") from None
+    try:
+        target.plant.resolve_plant(plant)
+    except CalibrationError as exc:
+        raise RunError(f"--plant {path}: {exc}") from None
+    return plant

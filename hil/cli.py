@@ -455,19 +455,15 @@ def _cmd_ecu(args: argparse.Namespace) -> int:
 
 
 def _cmd_characterize(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
-    from hil.calfile import read_calibration
+    from hil.calfile import cal_option, plant_option
     from hil.config import RunError, parse_sets
     from hil.identify import IdentifyConfig
     from hil.winch.characterize import run_characterize
 
-    cal, run_fields = {}, {}
+    cal = cal_option(args.cal, target)
+    plant = plant_option(args.plant, target)
+    run_fields = {"plant": plant, "plant_file": args.plant} if args.plant is not None else {}
     try:
-        if args.cal is not None:
-            cal = read_calibration(Path(args.cal), target.ecu.params)
-        if args.plant is not None:
-            plant = read_calibration(Path(args.plant), target.plant.params, what="plant")
-            target.plant.resolve_plant(plant)
-            run_fields = {"plant": plant, "plant_file": args.plant}
         sets = parse_sets(args.sets)
         target.ecu.params.resolve({**cal, **sets})
     except ValueError as exc:  # CalibrationError
@@ -600,10 +596,14 @@ def _main(argv: list[str] | None) -> int:
                         "one of each (both, default)")
     # the choices are hil.benchmark.BENCH_ONLY (not imported here: hil's start-up stays light;
     # tests/platform/test_cli.py holds the two equal)
-    b.add_argument("--only", default="all", choices=("all", "winch-tick", "winch-realtime"),
+    b.add_argument("--only", default="all",
+                   choices=("all", "winch-tick", "winch-realtime", "realtime", "host-floor"),
                    help="winch-tick: only the winch's firmware tick, PID against MPC, in this "
                         "process (seconds); winch-realtime: only the winch in real time, PID "
-                        "then MPC, for --realtime-duration each; all: every part (default)")
+                        "then MPC, for --realtime-duration each; host-floor: only a bare 1 ms "
+                        "loop on each node's CPU (what the host alone gives); realtime: the "
+                        "host floor and the throttle's realtime runs (--rt); all: every part "
+                        "(default)")
     b.add_argument("--winch-duration", type=float, default=None,
                    help="simulated s of the winch's tick cost, per controller (default 30: "
                         "the heave prediction runs from 12.8 s on)")
@@ -763,33 +763,18 @@ def _dispatch(args: argparse.Namespace, targets: dict) -> int:
 
 
 def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
-    from hil.config import RunConfig, RunError, parse_sets
+    from hil.config import RunConfig, parse_sets
     from hil.runner import run
 
     options = {o.name: getattr(args, o.name) for o in target.options
                if getattr(args, o.name) is not None}
     profile_args = {o.arg: getattr(args, o.arg) for o in target.profile_options
                     if getattr(args, o.arg) is not None}
-    from canlayer.params import CalibrationError
-    from hil.calfile import read_calibration
+    from hil.calfile import cal_option, plant_option
 
-    cal = {}
-    if args.cal is not None:
-        try:
-            cal = read_calibration(Path(args.cal), target.ecu.params)
-        except CalibrationError as exc:
-            raise RunError(f"--cal {exc}") from None
-    plant = {}
+    cal = cal_option(args.cal, target)
     plant_file = getattr(args, "plant", None)  # only targets whose plant declares parameters
-    if plant_file is not None:
-        try:
-            plant = read_calibration(Path(plant_file), target.plant.params, what="plant")
-        except CalibrationError as exc:
-            raise RunError(f"--plant {exc}") from None
-        try:
-            target.plant.resolve_plant(plant)  # the cross rules, here with the file named
-        except CalibrationError as exc:
-            raise RunError(f"--plant {plant_file}: {exc}") from None
+    plant = plant_option(plant_file, target)
     cfg = RunConfig(
         target=target.name, profile=args.profile, profile_csv=args.profile_csv,
         duration_s=args.duration, mode=args.mode, transport=args.transport,
@@ -815,28 +800,15 @@ def _cmd_run(args: argparse.Namespace, target) -> int:  # type: ignore[no-untype
 
 
 def _cmd_identify(args: argparse.Namespace, target) -> int:  # type: ignore[no-untyped-def]
-    from hil.calfile import read_calibration
+    from hil.calfile import cal_option, plant_option
     from hil.config import RunError, parse_sets
     from hil.etb.identify import run_identify
     from hil.identify import IdentifyConfig
     from hil.winch.identify import run_identify as run_identify_winch
 
-    cal = {}
-    if args.cal is not None:
-        try:
-            cal = read_calibration(Path(args.cal), target.ecu.params)
-        except ValueError as exc:  # CalibrationError
-            raise RunError(f"--cal {exc}") from None
-    run_fields: dict = {}
-    if args.plant is not None:
-        try:
-            plant = read_calibration(Path(args.plant), target.plant.params, what="plant")
-            target.plant.resolve_plant(plant)
-        except ValueError as exc:  # CalibrationError
-            text = str(exc)
-            raise RunError(f"--plant {text}" if text.startswith(args.plant)
-                           else f"--plant {args.plant}: {text}") from None
-        run_fields = {"plant": plant, "plant_file": args.plant}
+    cal = cal_option(args.cal, target)
+    plant = plant_option(args.plant, target)
+    run_fields = {"plant": plant, "plant_file": args.plant} if args.plant is not None else {}
     sets = parse_sets(args.sets)
     try:
         target.ecu.params.resolve({**cal, **sets})

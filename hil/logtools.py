@@ -288,31 +288,30 @@ class Wanted:
         return f"{self.message.name}.{self.signal.name}"  # type: ignore[attr-defined]
 
 
+def find_signal(name: str, pairs: Sequence[tuple[str, str]], where: str,
+                prefix: str = "") -> tuple[str, str]:
+    """``SIGNAL`` or ``MESSAGE.SIGNAL`` -> its ``(message, signal)`` among ``pairs``, the one
+    rule of every tool that takes signal names (RunError, starting with ``prefix``: an
+    ambiguous bare name, with the choices; an unknown one, with the close matches)."""
+    if name in {f"{m}.{s}" for m, s in pairs}:
+        m, _, s = name.partition(".")
+        return m, s
+    found = [(m, s) for m, s in pairs if s == name]
+    if len(found) > 1:
+        raise RunError(f"{prefix}signal {name!r} is in several of {where}: say which "
+                       f"({', '.join(f'{m}.{s}' for m, s in found)})")
+    if not found:
+        choices = [s for _, s in pairs] + [f"{m}.{s}" for m, s in pairs]
+        hint = _close(name, choices) or " (cantools dump DBC lists them)"
+        raise RunError(f"{prefix}unknown signal {name!r} in {where}{hint}")
+    return found[0]
+
+
 def resolve_signals(names: Sequence[str], bus: LogBus) -> list[Wanted]:
-    """``SIGNAL`` or ``MESSAGE.SIGNAL`` -> the DBC's message and signal (RunError, with close
-    matches, for an unknown or ambiguous name)."""
-    by_signal: dict[str, list[Wanted]] = {}
-    qualified: dict[str, Wanted] = {}
-    for m in bus.by_key.values():
-        for s in m.signals:
-            w = Wanted(m, s)
-            by_signal.setdefault(s.name, []).append(w)
-            qualified[w.name] = w
-    out = []
-    for name in names:
-        if name in qualified:
-            out.append(qualified[name])
-            continue
-        found = by_signal.get(name, [])
-        if len(found) > 1:
-            raise RunError(f"signal {name!r} is in several messages: say which "
-                           f"({', '.join(w.name for w in found)})")
-        if not found:
-            choices = list(by_signal) + list(qualified)
-            hint = _close(name, choices) or " (cantools dump DBC lists them)"
-            raise RunError(f"unknown signal {name!r} in {bus.shown}{hint}")
-        out.append(found[0])
-    return out
+    """``SIGNAL`` or ``MESSAGE.SIGNAL`` -> the DBC's message and signal (:func:`find_signal`)."""
+    wanted = {(m.name, s.name): Wanted(m, s) for m in bus.by_key.values() for s in m.signals}
+    pairs = list(wanted)
+    return [wanted[find_signal(name, pairs, f"the messages of {bus.shown}")] for name in names]
 
 
 @dataclass

@@ -29,7 +29,6 @@ Nothing in the ECU's path reads a clock: the same log and calibration give the s
 from __future__ import annotations
 
 import argparse
-import difflib
 import json
 import math
 import sys
@@ -46,7 +45,7 @@ from canlayer.dbc import SECOC_FV_SIGNAL, SECOC_MAC_SIGNAL, BusSpec, SyncTick
 from canlayer.params import CalibrationError
 from canlayer.timebase import TICK_S
 from hil.config import RunConfig, RunError
-from hil.logtools import Frame, LogBus, load_bus, read_frames
+from hil.logtools import Frame, LogBus, find_signal, load_bus, read_frames
 
 MAX_MISMATCHES = 20  # the first mismatches listed in the report
 EPS = 1e-9  # a difference within the tolerance up to float rounding
@@ -104,31 +103,16 @@ def _protection_fields(m: Any) -> set[str]:
 
 def resolve_tolerances(spec: BusSpec, node: str, tol: Mapping[str, float]
                        ) -> dict[tuple[str, str], float]:
-    """``{(message, signal): tol}`` for the ECU's messages (RunError: an unknown signal, with
-    the close matches; an ambiguous bare name)."""
-    by_signal: dict[str, list[tuple[str, str]]] = {}
-    for m in _ecu_messages(spec, node):
-        for s in m.message.signals:
-            by_signal.setdefault(s.name, []).append((m.name, s.name))
-    qualified = {f"{a}.{b}": (a, b) for pairs in by_signal.values() for a, b in pairs}
+    """``{(message, signal): tol}`` for the ECU's messages (RunError: a bad tolerance; an
+    unknown or ambiguous name, by :func:`hil.logtools.find_signal`)."""
+    pairs = [(m.name, s.name) for m in _ecu_messages(spec, node) for s in m.message.signals]
     out: dict[tuple[str, str], float] = {}
     for name, value in tol.items():
         if not isinstance(value, int | float) or isinstance(value, bool) \
                 or not math.isfinite(value) or value < 0:
             raise RunError(f"signal tolerance {name}={value!r}: a number >= 0 expected")
-        if name in qualified:
-            out[qualified[name]] = float(value)
-            continue
-        found = by_signal.get(name, [])
-        if len(found) > 1:
-            raise RunError(f"signal tolerance {name!r}: the signal is in several of {node}'s "
-                           f"messages, say which ({', '.join(f'{a}.{b}' for a, b in found)})")
-        if not found:
-            close = difflib.get_close_matches(name, [*by_signal, *qualified], n=5, cutoff=0.5)
-            hint = f" (did you mean {', '.join(close)}?)" if close else ""
-            raise RunError(f"signal tolerance {name!r}: no signal of {node}'s messages has "
-                           f"this name{hint}")
-        out[found[0]] = float(value)
+        out[find_signal(name, pairs, f"the messages {node} sends",
+                               "signal tolerance: ")] = float(value)
     return out
 
 
@@ -456,7 +440,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from hil.calfile import read_calibration
+    from hil.calfile import cal_option
     from hil.config import parse_sets
     from hil.targets import TargetError, get_target
 
@@ -464,12 +448,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         target = get_target(args.target)
     except TargetError as exc:
         raise RunError(str(exc)) from None
-    cal = {}
-    if args.cal is not None:
-        try:
-            cal = read_calibration(Path(args.cal), target.ecu.params)
-        except CalibrationError as exc:
-            raise RunError(f"--cal {exc}") from None
+    cal = cal_option(args.cal, target)
     inp = ReplayInput(target=target.name, sets=parse_sets(args.sets), cal=cal,
                       cal_file=args.cal, signal_tol=parse_tol_items(args.signal_tol),
                       dbc=list(args.dbc), key_file=args.key_file)

@@ -328,6 +328,9 @@ def write_html(results: dict, out_dir: Path, results_dir: Path | None = None) ->
         f"<p>file <code>{esc(results['file'])}</code>, started {esc(results['started'])}, "
         f"{'' if dur is None else f'{dur:.1f} s, '}{esc(results['jobs'])} jobs"
         + (f", scheduler {esc(results['scheduler'])}" if results["scheduler"] else "") + "</p>",
+        *([f'<p class="failed">interrupted: {esc(t["scenarios"])} of '
+           f'{esc(results.get("planned"))} scenarios finished</p>']
+          if results.get("interrupted") else []),
         '<table class="totals"><tr><th>scenarios</th><th>passed</th><th>failed</th>'
         f"<th>errors</th></tr><tr><td class=\"num\">{esc(t['scenarios'])}</td>"
         f"<td class=\"num passed\">{esc(t['passed'])}</td>"

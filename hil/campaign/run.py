@@ -419,7 +419,8 @@ def run_campaign(camp: Campaign, out: Path, jobs: int, scheduler: str | None = N
     scenarios = [records[s.name] for s in camp.scenarios if s.name in records]
     results = {"campaign": camp.name, "file": camp.file, "started": started,
                "duration_s": round(time.monotonic() - t0, 3), "jobs": jobs,
-               "scheduler": scheduler, "totals": totals(scenarios), "scenarios": scenarios}
+               "scheduler": scheduler, "planned": len(specs), "interrupted": interrupted,
+               "totals": totals(scenarios), "scenarios": scenarios}
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     write_junit(out / "junit.xml", results)
     if interrupted:

@@ -266,3 +266,10 @@ def test_a_headless_browser_renders_the_report(campaign: Path, tmp_path: Path) -
                         path.as_uri()], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert 'id="summary"' in r.stdout and "step_seed2" in r.stdout
+
+
+def test_an_interrupted_campaign_says_so_at_the_top(campaign: Path) -> None:
+    results = {**_results(campaign), "interrupted": True, "planned": 9}
+    page = write_html(results, campaign).read_text()
+    assert "interrupted: 5 of 9 scenarios finished" in page
+    assert "interrupted" not in write_html(_results(campaign), campaign).read_text()

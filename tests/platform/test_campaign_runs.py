@@ -70,8 +70,9 @@ def test_every_outcome_gets_its_status_and_reason(faults_run) -> None:
         "reason"] and "scenario 'no_metric'" in by["no_metric"]["reason"]
     # schema
     assert set(res) == {"campaign", "file", "started", "duration_s", "jobs", "scheduler",
-                        "totals", "scenarios"}
+                        "planned", "interrupted", "totals", "scenarios"}
     assert (res["campaign"], res["jobs"], res["scheduler"]) == ("faults", 2, None)
+    assert (res["planned"], res["interrupted"]) == (6, False)
     assert res["totals"] == {"scenarios": 6, "passed": 1, "failed": 1, "errors": 4}
     for s in res["scenarios"]:
         assert set(s) == SCENARIO_KEYS
@@ -150,6 +151,7 @@ def test_sigint_stops_every_run_and_keeps_the_finished_ones(tmp_path: Path) -> N
     res = json.loads((out / "results.json").read_text())
     assert [s["name"] for s in res["scenarios"]] == ["first"]
     assert res["scenarios"][0]["status"] == "passed"
+    assert res["interrupted"] is True and res["planned"] == 4  # a partial result says so
     assert (out / "junit.xml").exists()
     assert not (out / "scenarios" / "long[seed=2]").exists()  # never started
 

@@ -142,6 +142,8 @@ def test_bench_prints_one_json_with_every_part_and_its_targets(tmp_path: Path) -
     assert b["breakdown"]["virtual_us_per_tick"] == pytest.approx(
         1000 / b["lockstep_virtual"]["realtime_factor"], rel=0.01)
     assert "realtime_rt_off" in b and "realtime" not in b
+    assert b["host_floor"]["ecu"]["late_n"] > 0 and "coincident_stalls" in b["host_floor"]
+    assert "host_floor_periods_lost_ecu_cpu" in b["targets"]
     assert b["winch_tick_us"]["pid"]["ticks"] > 0 and b["winch_tick_us"]["mpc"]["solves"] > 0
     assert "winch_mpc_solve_tick_p99_us" in b["targets"]
     assert isinstance(b["winch_realtime"]["mpc_misses_le_pid"], bool)
@@ -184,6 +186,23 @@ def test_bench_only_winch_realtime_runs_the_pid_and_the_mpc_in_real_time(tmp_pat
     assert w["mpc_misses_le_pid"] == (w["mpc"]["deadline_misses_ecu"]
                                       <= w["pid"]["deadline_misses_ecu"])
     assert set(b["targets"]) == {"winch_realtime_mpc_misses_le_pid"}
+
+
+def test_bench_only_realtime_runs_the_host_floor_and_the_throttle_in_real_time(
+        tmp_path: Path) -> None:
+    """``hil bench --only realtime``: the bare loop on each node's CPU, then the throttle's
+    realtime run, the floor's lost periods beside the run's targets."""
+    r = hil("bench", "--only", "realtime", "--rt", "auto", "--realtime-duration", "0.5",
+            "--out", str(tmp_path / "b"), env=_env(tmp_path), timeout=300)
+    assert r.returncode == 0, r.stderr
+    b = json.loads(r.stdout)
+    assert set(b) == {"host_floor", "realtime", "machine", "targets"}
+    assert {"host_floor_periods_lost_ecu_cpu", "realtime_deadline_misses_ecu"} <= set(
+        b["targets"])
+    for role in ("ecu", "plant"):
+        assert b["host_floor"][role]["late_n"] > 0
+        assert b["host_floor"][role]["rt_means"] is not None
+    assert b["realtime"]["deadline_misses_ecu"] is not None
 
 
 @pytest.mark.parametrize("plot", [True, False])

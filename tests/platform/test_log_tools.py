@@ -16,8 +16,8 @@ import cantools
 import pytest
 
 from hil.cli import main as hil_main
-from hil.config import RunConfig
-from hil.logtools import load_bus, parse_line
+from hil.config import RunConfig, RunError
+from hil.logtools import find_signal, load_bus, parse_line
 from hil.runner import run
 
 REPO = Path(__file__).resolve().parents[2]
@@ -271,3 +271,19 @@ def test_plot_errors_name_close_signals_and_count_unknown_ids(run_dir: Path, tmp
     assert (d / "frames-signals.png").is_file()  # the default: beside the log
     assert "2 frames on 1 ids no DBC describes skipped: 0x7FF" in err
     assert "1 frames that do not decode" in err
+
+
+def test_signal_names_bare_or_qualified_one_rule_for_every_tool() -> None:
+    """``find_signal`` (``hil log plot --signals``, ``hil replay --signal-tol``): a bare name
+    unique on the bus, or MESSAGE.SIGNAL; a bare name in several messages (SecOC's MAC is in
+    every secured one) names the choices; an unknown one the close matches."""
+    pairs = [("A", "SecOcMac"), ("B", "SecOcMac"), ("B", "Duty")]
+    assert find_signal("Duty", pairs, "x") == ("B", "Duty")
+    assert find_signal("A.SecOcMac", pairs, "x") == ("A", "SecOcMac")
+    with pytest.raises(RunError, match=r"^p: signal 'SecOcMac' is in several of the bus: say "
+                                       r"which \(A.SecOcMac, B.SecOcMac\)"):
+        find_signal("SecOcMac", pairs, "the bus", "p: ")
+    with pytest.raises(RunError, match=r"unknown signal 'Dutty' in the bus \(did you mean Duty"):
+        find_signal("Dutty", pairs, "the bus")
+    with pytest.raises(RunError, match="cantools dump DBC lists them"):
+        find_signal("Throttle", pairs, "the bus")

@@ -187,7 +187,8 @@ verdicts = ["replay_mismatches == 0", "replay_max_diff_Duty <= 0.5"]
 @pytest.mark.parametrize("body, needle", [
     ('replay = "missing.log"', "no such log"),
     ('replay = "rec.log"\nfaults = ["ecu-stop@0.1"]', "faults: a replay scenario takes none"),
-    ('replay = "rec.log"\nsignal_tol = { Nope = 1 }', "signal_tol: signal tolerance 'Nope'"),
+    ('replay = "rec.log"\nsignal_tol = { Nope = 1 }',
+     "signal_tol: signal tolerance: unknown signal 'Nope'"),
     ('profile = "step"\nsignal_tol = { Duty = 1 }', "only a replay scenario"),
 ])
 def test_a_bad_replay_scenario_is_refused(tmp_path: Path, body: str, needle: str) -> None:
