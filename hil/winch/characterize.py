@@ -195,8 +195,13 @@ def efficiency(plant: Mapping[str, Any] | None) -> dict:
         rows[f"{f:.0f}"] = {"reel_out_peak_pct": float(np.max(row[out_side])),
                             "reel_in_low_speed_pct": float(row[slow]),
                             "reel_in_top_speed_pct": float(row[fast])}
+    gen = efficiency_sweep(winch_params(plant), key="generator_efficiency") * 100.0
+    as_generator = {"reel_out_peak_pct": {f"{f:.0f}": float(np.max(row[out_side]))
+                                          for f, row in zip(PAPER_LOADS_N, gen, strict=True)},
+                    "mean_pct": float(np.mean(gen))}
     return {"loads_n": list(PAPER_LOADS_N), "line_speeds_m_s": speeds.tolist(),
-            "efficiency_pct": eta.tolist(), "by_load": rows, "mean_pct": float(np.mean(eta))}
+            "efficiency_pct": eta.tolist(), "by_load": rows, "mean_pct": float(np.mean(eta)),
+            "as_generator": as_generator}
 
 
 # ---------------------------------------------------------------------------- the command

@@ -59,6 +59,7 @@ output from line tension and velocity). Reeling out with the load assisting it i
 P_in`` would exceed 100 % (the load, not the pump, supplies the power) and ``P_in / |P_out|``
 would reward a pump that works hardest; this ratio is the share of all power handled that the
 load supplied, 1 for a free-wheeling lowering and falling as the pump's standby costs more].
+:func:`generator_efficiency` is the other reading (the drive as a generator), reported beside.
 
 Tuned figures (defaults, checked by tests/winch/test_winch_plant.py; the paper's in brackets):
 a +-2.5 V corrected triangular ramp over 40 s (``triangle_ramp``) shows a hysteresis width at mid
@@ -202,6 +203,21 @@ def efficiency(power_out_w: float, power_in_w: float, losses_w: float | None = N
     loss = max(loss, 0.0)
     out = abs(power_out_w)
     return out / (out + loss) if out + loss > 0.0 else 0.0
+
+
+def generator_efficiency(p: WinchParams, tension_n: float, speed_rps: float) -> float:
+    """Reeling out with the load assisting, the other reading of the paper's figure (README,
+    "The winch", results): the drive as a generator, the hydraulic power the motor returns at
+    its loaded port, ``dp (D |omega| - C dp)``, over the line power ``F |v|`` that drives it
+    (its friction and leakage are the losses; 0 when the leakage alone lets the load run
+    faster). Not used by the plant or the sweep's default; ``efficiency_sweep(key=
+    "generator_efficiency")`` puts it beside ours."""
+    line_w = tension_n * abs(speed_rps) * p.line_per_rev_m
+    if line_w <= 0.0:
+        return 0.0
+    dp = motor_dp_bar(p, tension_n, speed_rps)
+    q_loaded = p.motor_displacement_l * abs(speed_rps) * _S_PER_MIN - p.motor_leak_lpm_per_bar * dp
+    return max(0.0, dp * q_loaded * W_PER_BAR_LPM / line_w)
 
 
 # ---------------------------------------------------------------------------- the plant
@@ -375,12 +391,15 @@ def operating_point(line_speed_m_s: float, load_n: float,
 def _report(p: WinchParams, tension_n: float, speed_rps: float, valve_flow_rps: float,
             spool_v: float) -> dict[str, float]:
     h = hydraulics(p, tension_n, speed_rps, valve_flow_rps)
+    eta = efficiency(h.power_out_w, h.power_in_w)
     return {"speed_rps": speed_rps, "line_speed_m_s": speed_rps * p.line_per_rev_m,
             "spool_v": spool_v, "tension_n": tension_n, "flow_lpm": h.flow_lpm,
             "pump_flow_lpm": h.pump_flow_lpm, "p_pump_bar": h.p_pump_bar,
             "p_load_bar": h.dp_bar, "power_in_w": h.power_in_w, "power_out_w": h.power_out_w,
             "shaft_power_w": h.shaft_power_w,
-            "efficiency": efficiency(h.power_out_w, h.power_in_w)}
+            "efficiency": eta,
+            "generator_efficiency": (generator_efficiency(p, tension_n, speed_rps)
+                                     if h.power_out_w < 0.0 else eta)}
 
 
 #: The efficiency sweep's line speeds: +-0.25..3 m/s in 0.25 m/s steps (the paper's +-3 m/s).
@@ -389,10 +408,12 @@ SWEEP_SPEEDS_M_S = tuple(s * 0.25 * k for s in (-1.0, 1.0) for k in range(1, 13)
 
 def efficiency_sweep(params: WinchParams = DEFAULT_WINCH,
                      line_speeds_m_s: Sequence[float] = SWEEP_SPEEDS_M_S,
-                     loads_n: Sequence[float] = PAPER_LOADS_N) -> np.ndarray:
+                     loads_n: Sequence[float] = PAPER_LOADS_N,
+                     key: str = "efficiency") -> np.ndarray:
     """Efficiency at every (load, line speed) of the grid, shape (loads, speeds): the paper's
-    Fig. 8 (loads 1112, 2224, 4448, 8896 N; +-3 m/s), from :func:`operating_point`."""
-    return np.array([[operating_point(v, f, params)["efficiency"] for v in line_speeds_m_s]
+    Fig. 8 (loads 1112, 2224, 4448, 8896 N; +-3 m/s), from :func:`operating_point`
+    (``key="generator_efficiency"``: reeling out, :func:`generator_efficiency`)."""
+    return np.array([[operating_point(v, f, params)[key] for v in line_speeds_m_s]
                      for f in loads_n])
 
 

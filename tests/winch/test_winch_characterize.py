@@ -54,6 +54,9 @@ def test_efficiency_has_the_papers_shape(result: tuple[dict, Path]) -> None:
     assert heavy["reel_in_low_speed_pct"] < light["reel_in_low_speed_pct"]
     for row in (heavy, light):
         assert row["reel_in_top_speed_pct"] > row["reel_in_low_speed_pct"] + 15.0
+    gen = result[0]["results"]["efficiency"]["as_generator"]  # the other reading, beside it
+    assert gen["reel_out_peak_pct"]["8896"] < gen["reel_out_peak_pct"]["1112"]
+    assert gen["mean_pct"] < result[0]["results"]["efficiency"]["mean_pct"]
 
 
 def test_outputs_and_the_calibration_file(result: tuple[dict, Path]) -> None:

@@ -22,11 +22,13 @@ from plant_emulator.winch import PLANT
 from plant_emulator.winch.bench import FAULT_KINDS, TRACE_COLUMNS, WinchBench
 from plant_emulator.winch.model import (
     SWEEP_SPEEDS_M_S,
+    W_PER_BAR_LPM,
     WinchPlant,
     corrected_to_valve_v,
     efficiency,
     efficiency_sweep,
     flow_speed_rps,
+    generator_efficiency,
     hysteresis_width_v,
     operating_point,
     steady_state,
@@ -208,6 +210,24 @@ def test_efficiency_sweep_has_the_papers_shape(sweep: np.ndarray) -> None:
     for row in sweep[:, inn]:  # reeling in, efficiency climbs with speed
         assert np.all(np.diff(row) > 0)
     assert 0.5 <= sweep.mean() <= 0.8  # [about 60 %]
+
+
+def test_the_generator_reading_of_reel_out_efficiency(sweep: np.ndarray) -> None:
+    """README's second table: the drive as a generator reeling out (the motor's friction and
+    leakage the losses), reel-in as ours; its heavy-load peak falls below the light one's."""
+    gen = efficiency_sweep(key="generator_efficiency")
+    speeds = np.array(SWEEP_SPEEDS_M_S)
+    out, inn = speeds < 0, speeds > 0
+    assert np.array_equal(gen[:, inn], sweep[:, inn])
+    peaks = gen[:, out].max(axis=1)
+    assert [round(x * 100) for x in peaks] == [83, 88, 87, 79]  # 1112 .. 8896 N
+    assert round(gen.mean() * 100) == 68
+    assert gen[-1, out][0] == 0.0  # 0.25 m/s under 8896 N: the leakage alone runs faster
+    w = -1.0 / P.line_per_rev_m  # by hand at 1 m/s under 4448 N
+    dp = 4448.0 * P.bar_per_n - P.friction_bar
+    q = P.motor_displacement_l * 60.0 / P.line_per_rev_m - P.motor_leak_lpm_per_bar * dp
+    assert generator_efficiency(P, 4448.0, w) == pytest.approx(
+        dp * q * W_PER_BAR_LPM / 4448.0, rel=1e-12)
 
 
 def test_heavy_load_cannot_be_lifted_past_the_relief() -> None:
