@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable, Sequence
 
 from hil.drivers import _sleep_until, realtime_policy
+from hil.processes import child_setup
 from hil.timing import Histogram
 
 PERIOD_NS = 1_000_000
@@ -77,7 +78,8 @@ def host_floor(seconds: float, python: str = sys.executable,
     t0 = time.monotonic_ns() + START_DELAY_NS
     procs = {role: subprocess.Popen(
         [python, "-m", "hil.hostfloor", "--child", role, "--seconds", str(seconds),
-         "--t0-ns", str(t0)], stdout=subprocess.PIPE, text=True) for role in ROLES}
+         "--t0-ns", str(t0)], stdout=subprocess.PIPE, text=True, preexec_fn=child_setup)
+        for role in ROLES}
     try:
         if started is not None:
             started([p.pid for p in procs.values()], t0)

@@ -58,7 +58,7 @@ class ChildError(Exception):
     """A child did not start or misbehaved (one line for the user)."""
 
 
-def _child_setup() -> None:
+def child_setup() -> None:
     """Child pre-exec: SIGTERM when the parent dies (Linux PR_SET_PDEATHSIG); ignore SIGINT."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
@@ -113,7 +113,7 @@ class Children:
         role; a run of several ECUs names each, e.g. ``ecu:winch``)."""
         p = subprocess.Popen(
             [sys.executable, "-m", "hil.node_process", role, str(rundir)],
-            stdout=subprocess.PIPE, stdin=subprocess.PIPE, preexec_fn=_child_setup,
+            stdout=subprocess.PIPE, stdin=subprocess.PIPE, preexec_fn=child_setup,
             env={**CHILD_ENV, **os.environ},  # the user's own setting wins
         )
         key = name or role

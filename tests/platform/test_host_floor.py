@@ -8,6 +8,10 @@ import os
 import signal
 import threading
 import time
+from pathlib import Path
+
+import pytest
+from clihelp import children_of, env, gone, start_hil
 
 from hil.hostfloor import PERIOD_NS, ROLES, coincident, host_floor, probe
 
@@ -49,3 +53,23 @@ def test_a_stall_on_both_cpus_is_counted_per_role_and_as_coincident() -> None:
         assert r[role]["rt_means"]["sched"]  # what was in effect is reported
     assert r["coincident_stalls"] >= 1
     assert r["stall_us"] == 500 and r["seconds"] == 1.0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_stopped_bench_leaves_no_probe_running(tmp_path: Path, sig: signal.Signals) -> None:
+    """``hil bench --only host-floor`` stopped by Ctrl-C or SIGTERM while its probes spin:
+    exit 130, no traceback, both probes gone."""
+    p = start_hil("bench", "--only", "host-floor", "--realtime-duration", "60", "--out",
+                  str(tmp_path / "b"), env=env(tmp_path))
+    t_end = time.monotonic() + 60
+    while len(kids := children_of(p.pid)) < len(ROLES) and time.monotonic() < t_end:
+        assert p.poll() is None, p.communicate()
+        time.sleep(0.05)
+    time.sleep(3.0)  # past the probes' common start
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 130 and "Traceback" not in err, err
+    t_end = time.monotonic() + 10
+    while not all(gone(k) for k in kids) and time.monotonic() < t_end:
+        time.sleep(0.05)
+    assert all(gone(k) for k in kids)
