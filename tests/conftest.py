@@ -4,6 +4,7 @@ own unixcan directory per test."""
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -12,6 +13,13 @@ from pathlib import Path
 os.environ.setdefault("HIL_FXP_CHECK", "1")
 
 import pytest  # noqa: E402
+
+# A shell without job control starts a background command (`cmd &`, nohup) with SIGINT ignored,
+# and an ignored signal stays ignored across exec: every hil child the tests start would then
+# ignore the Ctrl-C that the signal tests send. Give the suite, and so its children, the
+# default Ctrl-C, whoever started it.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))  # hilrun, ecubench, dummy_target
