@@ -288,7 +288,7 @@ def _add_image(sub: argparse._SubParsersAction) -> None:
 def _add_uds_bus(p: argparse.ArgumentParser, targets: list[str]) -> None:
     """The options ``hil flash`` and ``hil diag`` share: the target and the bus of its ECU."""
     from canlayer.transport import TRANSPORTS
-    from hil.diag import REQUEST_TIMEOUT_S
+    from hil.diag import MAX_P2_MS, P2_CLIENT_MS, REQUEST_TIMEOUT_S
 
     p.add_argument("--target", required=True, metavar="TARGET",
                    help=f"the ECU: {', '.join(targets)}")
@@ -301,6 +301,11 @@ def _add_uds_bus(p: argparse.ArgumentParser, targets: list[str]) -> None:
                    help="longest wait for one request's final answer, response-pending "
                         "answers included (hil flash: also for the ECU's reboot; default "
                         f"{REQUEST_TIMEOUT_S:g})")
+    p.add_argument("--p2-ms", type=int, default=P2_CLIENT_MS, metavar="MS",
+                   help="the tester's P2: how long to wait for the first answer before a "
+                        "request counts as lost, for an ECU or gateway slower than the target's "
+                        f"own P2 (default {P2_CLIENT_MS}: its P2 + 25 ms for the bus; at most "
+                        f"{MAX_P2_MS})")
 
 
 def _add_flash(sub: argparse._SubParsersAction) -> None:

@@ -67,6 +67,9 @@ P2_STAR_CLIENT_MS = uds.P2_STAR_MS + DELTA_P2_MS
 #: pending (0x78) answers included: two P2* periods
 REQUEST_TIMEOUT_S = 2 * uds.P2_STAR_MS / 1000
 MAX_TIMEOUT_S = 600.0
+#: ``--p2-ms``: the tester's P2_client, for an ECU or a gateway slower than this ECU's P2 (the
+#: default, P2_CLIENT_MS); at most P2*, beyond which a server must have sent 0x78
+MAX_P2_MS = P2_STAR_CLIENT_MS
 #: ISO 15765-2 N_Bs (flow control after a first frame) and N_Cr (between consecutive frames)
 N_BS_MS = 1000
 N_CR_MS = 1000
@@ -417,9 +420,9 @@ class UdsLink:
     every way a request can fail into one :class:`UdsFailed` naming the step."""
 
     def __init__(self, client: Client, target: Target, tool: str, timeout_s: float,
-                 stack: _Stack | None = None) -> None:
+                 stack: _Stack | None = None, p2_ms: int = P2_CLIENT_MS) -> None:
         self.client, self.target, self.tool, self.timeout_s = client, target, tool, timeout_s
-        self.stack = stack
+        self.stack, self.p2_ms = stack, p2_ms
         self.label = ""
         self.pending_seen = False
         client.set_config("nrc78_callback", self._on_pending)
@@ -438,6 +441,8 @@ class UdsLink:
         if self.pending_seen:
             return (f"no final response within {P2_STAR_CLIENT_MS} ms of the last response "
                     "pending (0x78)")
+        if self.p2_ms != P2_CLIENT_MS:
+            return f"no response within {self.p2_ms} ms (--p2-ms)"
         return (f"no response within {P2_CLIENT_MS} ms (P2 {uds.P2_MS} ms + {DELTA_P2_MS} ms "
                 "for the bus)")
 
@@ -530,16 +535,18 @@ class UdsLink:
             self.client.clear_dtc(uds.DTC_GROUP_ALL)
 
 
-def client_config(target: Target, timeout_s: float) -> dict[str, Any]:
+def client_config(target: Target, timeout_s: float, p2_ms: int = P2_CLIENT_MS
+                  ) -> dict[str, Any]:
     """udsoncan's configuration: the timing of uds_defs (the ECU's numbers, not what its session
-    response says: one source), ISO 14229-1:2013 responses (a session response carries the
-    server's P2 and P2*), and the DID codecs."""
+    response says: one source; ``p2_ms`` the tester's P2 instead of the default), ISO
+    14229-1:2013 responses (a session response carries the server's P2 and P2*), and the DID
+    codecs."""
     dids: dict[int, Any] = {d.number: d.codec for d in (*FIXED_DIDS, *live_dids(target))}
     dids[uds.DID_FREEZE_FRAME] = FREEZE_CODEC
     return {
         **udsoncan.configs.default_client_config,
         "request_timeout": timeout_s,
-        "p2_timeout": P2_CLIENT_MS / 1000,
+        "p2_timeout": p2_ms / 1000,
         "p2_star_timeout": P2_STAR_CLIENT_MS / 1000,
         "use_server_timing": False,
         "standard_version": 2013,
@@ -554,6 +561,13 @@ def check_timeout(timeout_s: float) -> float:
         raise RunError(f"bad --timeout-s {timeout_s!r}: seconds > 0 and at most "
                        f"{MAX_TIMEOUT_S:g} expected")
     return timeout_s
+
+
+def check_p2(p2_ms: int) -> int:
+    if isinstance(p2_ms, bool) or not isinstance(p2_ms, int) or not 1 <= p2_ms <= MAX_P2_MS:
+        raise RunError(f"bad --p2-ms {p2_ms!r}: whole milliseconds from 1 to {MAX_P2_MS} (P2*) "
+                       "expected")
+    return p2_ms
 
 
 def tool_target(name: str | Target) -> Target:
@@ -584,8 +598,8 @@ def resolve_bus(transport: str, channel: str | None) -> tuple[str, str]:
 @contextlib.contextmanager
 def connect(target: str | Target, transport: str = "auto", channel: str | None = None, *,
             timeout_s: float = REQUEST_TIMEOUT_S, tool: str = "hil diag",
-            bus: can.BusABC | None = None, notifier: can.Notifier | None = None
-            ) -> Iterator[UdsLink]:
+            bus: can.BusABC | None = None, notifier: can.Notifier | None = None,
+            p2_ms: int = P2_CLIENT_MS) -> Iterator[UdsLink]:
     """An open :class:`UdsLink` to ``target``'s ECU, closed on every exit path (error or
     Ctrl-C): the client and its ISO-TP stack, the notifier, the bus, in that order.
 
@@ -595,6 +609,7 @@ def connect(target: str | Target, transport: str = "auto", channel: str | None =
     open (in-process tests on ``virtual``)."""
     t = tool_target(target)
     check_timeout(timeout_s)
+    check_p2(p2_ms)
     try:
         req_id, resp_id, _func_id = t.bus_spec().diag_ids(t.ecu.node)
     except DbcError as exc:
@@ -621,10 +636,11 @@ def connect(target: str | Target, transport: str = "auto", channel: str | None =
         address = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=req_id, rxid=resp_id)
         layer = _Stack(bus, notifier, address=address, params=ISOTP_PARAMS)
         layer.error_handler = layer.on_error
-        client = Client(_Connection(layer, timeout_s), config=client_config(t, timeout_s))
+        client = Client(_Connection(layer, timeout_s),
+                        config=client_config(t, timeout_s, p2_ms))
         client.open()
         stack.callback(client.close)
-        yield UdsLink(client, t, tool, timeout_s, layer)
+        yield UdsLink(client, t, tool, timeout_s, layer, p2_ms)
 
 
 # --------------------------------------------------------------------------- the API
@@ -666,8 +682,10 @@ def cmd_diag(args: Any) -> int:
     """``hil diag``: what each subcommand read, on stdout."""
     t = tool_target(args.target)
     check_timeout(args.timeout_s)
+    check_p2(args.p2_ms)
     specs = resolve_dids(args.dids, t) if args.diag_cmd == "read" else []
-    with connect(t, args.transport, args.channel, timeout_s=args.timeout_s) as link:
+    with connect(t, args.transport, args.channel, timeout_s=args.timeout_s,
+                 p2_ms=args.p2_ms) as link:
         if args.diag_cmd == "read":
             for s in specs:
                 v = link.read(s)

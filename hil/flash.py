@@ -65,6 +65,7 @@ from hil.diag import (
     REQUEST_TIMEOUT_S,
     UdsFailed,
     UdsLink,
+    check_p2,
     check_timeout,
     connect,
     programming_error_text,
@@ -227,7 +228,7 @@ def download(link: UdsLink, blob: bytes, max_block_length: int,
             # ECU answers every send (a repeat "answered, not written"), so as many answers as
             # there were repeats may still come: each is waited for (P2) and dropped, else it
             # would be taken for the next block's ("unexpected response 76 <this counter>").
-            link.drop_late_answers(attempt, P2_CLIENT_MS / 1000)
+            link.drop_late_answers(attempt, link.p2_ms / 1000)
         if progress is not None:
             progress(i + 1, n, min((i + 1) * per_block, len(blob)), len(blob))
     return n, retries
@@ -325,19 +326,22 @@ def program(link: UdsLink, blob: bytes, secret: tuple[int, int, int, int],
 def flash(target: str, image_path: str | Path, key_path: str | Path | None = None,
           transport: str = "auto", channel: str | None = None,
           progress: Progress | None = None, *, timeout_s: float = REQUEST_TIMEOUT_S,
-          bus: can.BusABC | None = None) -> FlashResult:
+          bus: can.BusABC | None = None, p2_ms: int = P2_CLIENT_MS) -> FlashResult:
     """Flash ``image_path`` into ``target``'s ECU and check that it booted it.
 
     ``key_path``: the project key file (default ``keys/dev.key``), from which the seed/key
     secret is derived. ``bus``: a bus of the caller's (stays open) instead of ``transport`` and
-    ``channel``. Bad input: RunError (exit 2); a failed step or an ECU that booted something
-    else: :class:`~hil.diag.UdsFailed` (exit 1)."""
+    ``channel``. ``p2_ms``: the tester's P2 (``--p2-ms``), for an ECU slower than its own.
+    Bad input: RunError (exit 2); a failed step or an ECU that booted something else:
+    :class:`~hil.diag.UdsFailed` (exit 1)."""
     image_target(target)
     check_timeout(timeout_s)
+    check_p2(p2_ms)
     blob, header = load_image(target, image_path)
     secret = secret_words(key_from(None if key_path is None else str(key_path)), target)
     t0 = time.monotonic()
-    with connect(target, transport, channel, timeout_s=timeout_s, tool=TOOL, bus=bus) as link:
+    with connect(target, transport, channel, timeout_s=timeout_s, tool=TOOL, bus=bus,
+                 p2_ms=p2_ms) as link:
         got = program(link, blob, secret, progress)
         if got["version"] != header.version_text or got["crc"] != header.payload_crc:
             source = FIXED_BY_NUMBER[uds.DID_BOOT_SOURCE]
@@ -358,7 +362,7 @@ def cmd_flash(args: Any) -> int:
     bar = ProgressBar()
     try:
         r = flash(args.target, args.image, args.key, args.transport, args.channel, bar,
-                  timeout_s=args.timeout_s)
+                  timeout_s=args.timeout_s, p2_ms=args.p2_ms)
     finally:
         bar.end()
     print(r.summary())

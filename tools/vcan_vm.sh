@@ -13,7 +13,8 @@
 #       download inside a run whose control frames are authenticated (SecOC, 16-byte CAN FD)
 #   5c. hil ecu alone on vcan0 and hil flash (udsoncan over can-isotp on SocketCAN) into it:
 #       reported, not a pass/fail check: on the emulated CPU the ECU's first answer to the
-#       dependency check (now a 0x78) still comes later than the tester's P2 (75 ms)
+#       dependency check (now a 0x78) came later than the tester's default P2 (75 ms), so
+#       the tool runs with --p2-ms 1000 here (a slow ECU's tester setting)
 #   6. the same lockstep run once per injection run of `tools/vcan_check.py plan` (from the
 #      DBC files, four runs): cangen/cansend put random, 29-bit, remote, wrong-length, error and
 #      bad-E2E frames on vcan0 while it goes
@@ -173,7 +174,7 @@ stamp flash
 ecu=$!
 for _ in $(seq 600); do grep -q "booted" "$work/ecu.out" && break; sleep 0.5; done
 timeout 300 "$py" -m hil.cli flash --target etb --image "$work/flash_plain.img" \
-  --transport socketcan --channel vcan0 >"$work/hilflash.out" 2>&1
+  --transport socketcan --channel vcan0 --p2-ms 1000 >"$work/hilflash.out" 2>&1
 echo $? >"$work/hilflash.rc"
 kill -INT $ecu; wait $ecu
 stamp hil-flash

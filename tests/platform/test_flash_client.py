@@ -175,6 +175,10 @@ BAD_INPUT = {
     "bad timeout": (["flash", "--target", "etb", "--image", "{etb}", "--timeout-s", "0"],
                     "bad --timeout-s"),
     "missing --image": (["flash", "--target", "etb"], "--image"),
+    "p2 zero": (["flash", "--target", "etb", "--image", "{etb}", "--p2-ms", "0"],
+                "bad --p2-ms 0"),
+    "p2 beyond p2 star": (["diag", "--target", "etb", "--transport", "unix", "--channel", "x",
+                           "--p2-ms", "6000", "read", "version"], "bad --p2-ms 6000"),
     "diag unknown DID": (["diag", "--target", "etb", "--transport", "unix", "--channel", "x",
                           "read", "nope"], "unknown DID 'nope'"),
     "diag unknown target": (["diag", "--target", "nope", "read-dtc"], "unknown target"),
@@ -475,6 +479,23 @@ def test_a_late_answer_and_the_answer_to_its_repeat_are_both_taken(fake, tmp_pat
     assert [q[:2] for q in fake.requests if q[0] == 0x36] == [b"\x36\x01", b"\x36\x01",
                                                               b"\x36\x02"]
     assert (r.retries, fake.writes) == (1, 2)
+
+
+@pytest.mark.parametrize("fake", [{"late_answers": {1}}], indirect=True)
+def test_a_longer_tester_p2_waits_for_a_slow_answer_instead_of_repeating(fake, tmp_path):
+    """``--p2-ms 300``: the answer that comes 100 ms late (after the default P2 of 75 ms) is
+    waited for: no repeat, no retry."""
+    r = _flash(fake, _image(tmp_path), p2_ms=300)
+    assert [q[:2] for q in fake.requests if q[0] == 0x36] == [b"\x36\x01", b"\x36\x02"]
+    assert (r.retries, fake.writes) == (0, 2)
+
+
+@pytest.mark.parametrize("fake", [{"mute_counter": 2}], indirect=True)
+def test_a_tester_p2_names_itself_when_it_runs_out(fake, tmp_path):
+    with pytest.raises(UdsFailed) as e:
+        _flash(fake, _image(tmp_path), p2_ms=40)
+    assert str(e.value) == ('hil flash: step "transfer data (36 02, block 2 of 2)": no response '
+                            'within 40 ms (--p2-ms) (3 attempts)')
 
 
 @pytest.mark.parametrize("fake", [{"mute_counter": 2}], indirect=True)
