@@ -23,7 +23,7 @@ not make the genuine sync a repeat) and passes its E2E check (profile 5, like ev
 frame: a sync with a bad CRC, a repeated or out-of-sequence counter or the wrong length does not
 tick the ECU). Every refused sync is counted in ``sync_rejected``. ``tick`` is the
 1 ms timer interrupt: one executive tick, whose frames it hands to the driver as python-can
-messages. Neither reads a clock; only the drivers in ``hil/drivers.py`` do.
+messages. Neither reads a clock; only the drivers in ``hil/run/drivers.py`` do.
 """
 
 from __future__ import annotations

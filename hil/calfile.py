@@ -108,7 +108,7 @@ def read_calibration(path: Path, params: ParamSet, what: str = "calibration") ->
 def cal_option(path: str | None, target: Any) -> dict[str, Any]:
     """``--cal FILE`` of a command for ``target`` (a ``hil.targets`` Target): the file's values,
     {} without one (RunError naming the option: a missing, malformed or refused file)."""
-    from hil.config import RunError
+    from hil.errors import RunError
 
     if path is None:
         return {}
@@ -121,7 +121,7 @@ def cal_option(path: str | None, target: Any) -> dict[str, Any]:
 def plant_option(path: str | None, target: Any) -> dict[str, Any]:
     """``--plant FILE``: the plant file's values, checked one by one and then by the plant's
     cross rules (RunError naming the option and the file); {} without one."""
-    from hil.config import RunError
+    from hil.errors import RunError
 
     if path is None:
         return {}

@@ -29,6 +29,9 @@ from plant_emulator.trace import Trace
 
 TARGETS_ENV = "HIL_TARGETS"
 BUILTIN = {"etb": "hil.etb", "winch": "hil.winch"}
+# what a command runs when the user names no target (hil params, hil busload, a campaign
+# scenario without one)
+DEFAULT_TARGET = "etb"
 
 
 class TargetError(ValueError):
@@ -59,9 +62,21 @@ class ProfileOption:
     help: str
 
 
+@dataclass(frozen=True)
+class Experiments:
+    """A target's identification experiments (``hil identify EXPERIMENT``): their names (each
+    one unique across the targets), the module whose ``run_identify(name, icfg, progress)``
+    runs them, one line of help, and the figures it writes beside ``identified.json``."""
+
+    choices: tuple[str, ...]
+    module: str
+    help: str
+    figures: tuple[str, ...] = ()
+
+
 class Probe(Protocol):
     """What a probe attached to a run's ECU does: it is called after each ECU tick, outside
-    the firmware's tick and its timing (``hil.drivers``), and closed when the ECU's loop
+    the firmware's tick and its timing (``hil.run.drivers``), and closed when the ECU's loop
     ends."""
 
     def __call__(self) -> None: ...
@@ -98,7 +113,8 @@ class Target:
     :class:`~plant_emulator.trace.Trace`: both read it with ``trace.chunks(columns)``, so that
     the runner's memory does not grow with the run's length (``trace[name]``, a whole column,
     is for tests and tools). ``probe``: what the run records from the ECU's RAM beside the
-    frames (:class:`EcuProbe`; None: nothing).
+    frames (:class:`EcuProbe`; None: nothing). ``identify``: its identification
+    experiments (:class:`Experiments`); ``commands``: its own ``hil`` commands.
     """
 
     name: str
@@ -117,6 +133,13 @@ class Target:
     options: tuple[TargetOption, ...] = field(default_factory=tuple)
     profile_options: tuple[ProfileOption, ...] = field(default_factory=tuple)
     probe: EcuProbe | None = None
+    identify: Experiments | None = None
+    # modules of the target's own commands (``add_parser(sub, targets)`` each, as hil.cli's)
+    commands: tuple[str, ...] = ()
+    # heavy modules the command line imports before it starts anything (with signals held)
+    startup_modules: tuple[str, ...] = ()
+    # the module of its ``hil bench`` parts (``PARTS``, ``OPTIONS``: hil.bench.benchmark)
+    bench: str | None = None
 
     def option_values(self, values: Mapping[str, Any]) -> dict[str, str]:
         """What each target option is in the resolved calibration ``values`` (an explicit

@@ -33,7 +33,7 @@ def start_hil(*args: str, env: dict | None = None) -> subprocess.Popen:
 
 
 def node_processes(mentioning: str) -> list[int]:
-    """Node processes (``hil.node_process``) whose command line mentions ``mentioning`` (a
+    """Node processes (``hil.run.node_process``) whose command line mentions ``mentioning`` (a
     run's folder): what a run must not leave behind."""
     pids = []
     for p in Path("/proc").iterdir():
@@ -42,7 +42,7 @@ def node_processes(mentioning: str) -> list[int]:
                 cmd = (p / "cmdline").read_bytes()
             except OSError:
                 continue
-            if b"hil.node_process" in cmd and mentioning.encode() in cmd:
+            if b"hil.run.node_process" in cmd and mentioning.encode() in cmd:
                 pids.append(int(p.name))
     return pids
 
@@ -66,8 +66,8 @@ def role_of(pid: int) -> str | None:
         args = (Path(f"/proc/{pid}") / "cmdline").read_bytes().split(b"\0")
     except OSError:
         return None
-    if b"hil.node_process" in args:
-        return args[args.index(b"hil.node_process") + 1].decode()
+    if b"hil.run.node_process" in args:
+        return args[args.index(b"hil.run.node_process") + 1].decode()
     return None
 
 

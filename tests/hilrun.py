@@ -6,9 +6,9 @@ import json
 import os
 from pathlib import Path
 
-from hil.config import RunConfig
-from hil.results import load_trace
-from hil.runner import run
+from hil.run.config import RunConfig
+from hil.run.results import load_trace
+from hil.run.runner import run
 
 
 def run_scenario(out: Path, **kw) -> tuple[dict, dict]:

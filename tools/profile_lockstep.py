@@ -2,7 +2,7 @@
 
 Why: a lockstep run ping-pongs every tick between the plant and the ECU process, so its speed is
 the sum of both nodes' per-tick work plus the transport. This script removes the transport and
-measures the rest, the same loop the drivers run (``hil/drivers.py``) with frames passed
+measures the rest, the same loop the drivers run (``hil/run/drivers.py``) with frames passed
 directly::
 
     for k in range(n):
@@ -40,8 +40,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from canlayer.framelog import FrameLog  # noqa: E402
-from hil.inprocess import run_loop  # noqa: E402
-from hil.profile import build_etb, clean_pass, split_pass  # noqa: E402
+from hil.etb.profile import build_etb, clean_pass, split_pass  # noqa: E402
+from hil.run.inprocess import run_loop  # noqa: E402
 
 
 def profile_pass(profile: str, duration_s: float, top: int,

@@ -3,7 +3,7 @@ bench (``tests/ecubench.py``), the throttle in RUN, four ways: an ECU without a 
 with a silent channel, one a tester fuzzes with a request every few ticks
 (``tests/platform/test_uds_fuzz.py``'s generator) in the default session, and one on the secured
 bus (SecOC: every received frame verified, every sent one secured; no UDS channel). Prints
-median, p99 and max per case (the timing: ``hil.tickcost``, which ``hil bench`` uses for the
+median, p99 and max per case (the timing: ``hil.bench.tickcost``, which ``hil bench`` uses for the
 winch's tick too).
 
     python tools/tick_cost.py [--ticks N]
@@ -28,7 +28,7 @@ from udsbench import UdsTester, ecu_with_nvm  # noqa: E402
 
 from firmware.etb import ECU  # noqa: E402
 from firmware.node import make_ecu  # noqa: E402
-from hil.tickcost import ALL, TickTimer, quantiles  # noqa: E402
+from hil.bench.tickcost import ALL, TickTimer, quantiles  # noqa: E402
 
 
 def _measure(bench: EcuBench, n: int, tester: UdsTester | None, seed: int) -> list[float]:

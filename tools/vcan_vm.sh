@@ -15,10 +15,10 @@
 #       reported, not a pass/fail check: on the emulated CPU the ECU's first answer to the
 #       dependency check (now a 0x78) came later than the tester's default P2 (75 ms), so
 #       the tool runs with --p2-ms 1000 here (a slow ECU's tester setting)
-#   6. the same lockstep run once per injection run of `tools/vcan_check.py plan` (from the
+#   6. the same lockstep run once per injection run of `tests/vcan_check.py plan` (from the
 #      DBC files, four runs): cangen/cansend put random, 29-bit, remote, wrong-length, error and
 #      bad-E2E frames on vcan0 while it goes
-# and then, back on the host, `tools/vcan_check.py check` compares: candump saw exactly the
+# and then, back on the host, `tests/vcan_check.py check` compares: candump saw exactly the
 # frames of the run's own frames.log, equal to the unix transport's; the decode and the replay;
 # every injected run's trace equals the clean run's (or ends with the injected message's E2E
 # DTC), with every foreign frame counted in its metrics.json.
@@ -62,7 +62,7 @@ inj_end="3.00 / 3.00 s simulated"
 HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb $scenario --transport unix \
   --channel vcanref --no-plot --out "$work/run_unix" >"$work/run_unix.out" 2>&1 \
   || { echo "vcan-vm: the unix run failed"; tail -5 "$work/run_unix.out"; exit 1; }
-"$py" tools/vcan_check.py plan "$work/plan.txt" || exit 1
+"$py" tests/vcan_check.py plan "$work/plan.txt" || exit 1
 # both targets on one CAN FD bus: the unix reference of the run inside
 sys_scenario="--duration 0.4 --seed 4"
 HIL_CAN_DIR="$work/can-host" "$py" -m hil.cli run etb+winch $sys_scenario --transport unix \
@@ -244,7 +244,7 @@ cat "$work/ecu.out" "$work/ecu.err" 2>/dev/null | tail -n 3
 tail -n 3 "$work/hilflash.out" 2>/dev/null
 echo "hil flash exit status $(cat "$work/hilflash.rc" 2>/dev/null || echo none)"
 echo "--- host: candump vs frames.log, the unix transport, decode, canplayer, flash, foreign frames"
-"$py" tools/vcan_check.py check "$work" || fail=1
+"$py" tests/vcan_check.py check "$work" || fail=1
 echo "--- cantools decode of the first candump frames"
 head -n 12 "$work/decoded.txt"
 echo "vcan-vm: $(( $(date +%s) - t_start )) s in all"

@@ -1,7 +1,7 @@
 """Wake-up latency of a 1 ms periodic sleep on this host, cyclictest style, as JSON.
 
 Why: the realtime drivers sleep until a little before each absolute deadline and spin the rest
-(``hil/drivers.py``, ``SPIN_NS_*``). The spin margin should cover the sleep's usual lateness
+(``hil/run/drivers.py``, ``SPIN_NS_*``). The spin margin should cover the sleep's usual lateness
 and no more (every microsecond of spin is a microsecond of a core taken from everyone else).
 This measures that lateness: for ``--seconds`` of 1 ms periods it sleeps *without* spinning to
 each absolute deadline ``t0 + k * 1 ms`` and records ``wake - deadline``:
@@ -11,7 +11,7 @@ each absolute deadline ``t0 + k * 1 ms`` and records ``wake - deadline``:
 
 ``time.sleep`` (relative; CPython 3.11 turns it into an absolute ``clock_nanosleep`` itself)
 and a direct ``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`` through ctypes can be
-compared. ``--policy fifo`` runs at ``hil.rt.FIFO_PRIORITY`` with ``mlockall``, as a node does.
+compared. ``--policy fifo`` runs at ``hil.run.rt.FIFO_PRIORITY`` with ``mlockall``, as a node does.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.rt import FIFO_PRIORITY, lock_memory, set_fifo  # noqa: E402
-from hil.timing import Histogram  # noqa: E402
+from hil.run.rt import FIFO_PRIORITY, lock_memory, set_fifo  # noqa: E402
+from hil.run.timing import Histogram  # noqa: E402
 
 PERIOD_NS = 1_000_000
 CLOCK_MONOTONIC = 1

@@ -1,7 +1,8 @@
 """SecurityAccess (0x27) seed and key: XTEA over the seed under a per-ECU 128-bit secret.
 
 Integers only (32-bit words), so the ECU computes it in its tick and the flash tool
-(``hil/flash.py``) with the same function. Why XTEA: a real block cipher (Needham and Wheeler,
+(``hil/tester/flash.py``) with the same
+function. Why XTEA: a real block cipher (Needham and Wheeler,
 1997) in a dozen lines of 32-bit adds, shifts and xors, the kind of algorithm ECUs use for
 seed/key, where a linear or xor-only mapping would give the secret away from one seed/key pair.
 

@@ -1,7 +1,8 @@
 """What the ECU's UDS server and the bench's flash and diagnostic tools agree on (ISO 14229-1).
 
 One place for the numbers both sides use: the server (``firmware/common/uds.py``) and the
-tools (``hil/flash.py``) import them from here; the CAN ids are in the DBCs (messages with the
+tools (``hil/tester/flash.py``) import them from here; the CAN
+ids are in the DBCs (messages with the
 ``DiagRole`` attribute), not here. Timings are in milliseconds, the server counts them in 1 ms
 ticks. Sources: REFERENCE section 8 (the sequence, the negative response codes, P2 50 ms,
 P2* 5000 ms, S3 about 5 s), ISO 14229-1 for the service and sub-function numbers.

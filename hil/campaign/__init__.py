@@ -1,1 +1,2 @@
-"""HIL test campaigns (issue 12): scenario suites with verdicts and reports."""
+"""Test campaigns: scenario suites with verdicts and reports, run on a local pool or a Dask
+cluster; the pytest plugin."""

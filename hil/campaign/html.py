@@ -378,7 +378,7 @@ def write_html(results: dict, out_dir: Path, results_dir: Path | None = None) ->
 
 def cmd_report(args: argparse.Namespace) -> int:
     """``hil campaign report DIR``: (re)write DIR/report.html from DIR/results.json."""
-    from hil.config import RunError
+    from hil.errors import RunError
 
     directory = Path(args.dir)
     try:

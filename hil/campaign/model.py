@@ -42,7 +42,7 @@ here, never evaluated as Python. An ordering op needs a number; a value that is 
 (``None``) then fails it.
 
 A replay scenario (``replay = "LOG"``, relative to the campaign file; ``signal_tol = {Name =
-tol}``) replays a recorded log into a lone ECU (``hil.replay``) instead of running: it takes
+tol}``) replays a recorded log into a lone ECU (``hil.logs.replay``) instead of running: it takes
 no ``plant``, ``faults``, ``matrix`` or ``tolerances``, and its verdicts judge the replay's
 summary keys (``replay_mismatches``, ``replay_max_diff_<Signal>``, ...).
 
@@ -66,7 +66,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hil.config import RunConfig, RunError, validate
+from hil.errors import RunError
+from hil.run.config import RunConfig, validate
+from hil.targets import DEFAULT_TARGET
 
 TOP_KEYS = {"campaign", "defaults", "scenario"}
 CAMPAIGN_KEYS = {"name", "seed", "description"}
@@ -183,7 +185,7 @@ class Scenario:
     verdicts: list[Verdict] = field(default_factory=list)
     timeout_s: float | None = None
     tolerances: dict[str, float] = field(default_factory=dict)
-    replay: str | None = None  # a recorded log replayed into a lone ECU (hil.replay)
+    replay: str | None = None  # a recorded log replayed into a lone ECU (hil.logs.replay)
     signal_tol: dict[str, float] = field(default_factory=dict)  # the replay's tolerances
 
     def default_timeout_s(self) -> float:
@@ -192,7 +194,7 @@ class Scenario:
     def run_config(self, out: str) -> RunConfig:
         """The scenario's ``hil run`` configuration (unvalidated: the channel stays None, so
         the run gets one of its own, ``hil-<pid>``)."""
-        from hil.cli import fd_bitrate
+        from hil.run.config import fd_bitrate
         from hil.targets import get_target
 
         t = get_target(self.target)
@@ -234,7 +236,8 @@ class Scenario:
         return out
 
     def replay_spec(self) -> dict | None:
-        """The worker's replay (hil.replay.ReplayInput's fields and the log), None for a run."""
+        """The worker's replay (hil.logs.replay.ReplayInput's fields and the log), None for a
+        run."""
         if self.replay is None:
             return None
         from hil.targets import get_target
@@ -373,7 +376,7 @@ class _Loader:
                 verdicts.append(parse_verdict(text))
             except ValueError as exc:
                 raise self.err(where, f"verdicts: {exc}") from None
-        target = merged["target"] or "etb"
+        target = merged["target"] or DEFAULT_TARGET
         dur = merged["duration_s"] if merged["duration_s"] is not None else 2.0
         if not _is_number(dur):
             raise self.err(where, f"duration_s: a number expected, got {dur!r}")
@@ -521,7 +524,7 @@ class _Loader:
         except TargetError as exc:
             raise self.err(where, f"target: {exc}") from None
         if s.replay is not None:
-            from hil.replay import resolve_tolerances
+            from hil.logs.replay import resolve_tolerances
 
             try:
                 resolve_tolerances(t.bus_spec(), t.ecu.node, s.signal_tol)

@@ -40,7 +40,7 @@ from typing import Any, TextIO
 from xml.etree import ElementTree as ET
 
 from hil.campaign.model import Campaign, CampaignError, Scenario, VerdictError
-from hil.runner import RunInterrupted
+from hil.errors import RunInterrupted
 
 POLL_S = 0.2  # a task looks at its scenario's process and at the stop request this often
 STOP_GRACE_S = 8.0  # SIGTERM to SIGKILL: the runner's stop (3 s) and its results

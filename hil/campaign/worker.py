@@ -1,8 +1,8 @@
 """One campaign scenario in a process of its own: ``python -m hil.campaign.worker DIR``.
 
-Reads ``DIR/scenario.json`` (a :class:`hil.config.RunConfig`), runs it with
-:func:`hil.runner.run` into DIR (``metrics.json`` and the rest), or, for a replay scenario
-(``"replay"``), replays its log into a lone ECU (``hil.replay``: ``replay.json``,
+Reads ``DIR/scenario.json`` (a :class:`hil.run.config.RunConfig`), runs it with
+:func:`hil.run.runner.run` into DIR (``metrics.json`` and the rest), or, for a replay scenario
+(``"replay"``), replays its log into a lone ECU (``hil.logs.replay``: ``replay.json``,
 ``replayed.log``, the summary as ``metrics.json``), and exits as ``hil run`` does:
 0 done, 1 the run failed (one ``error:`` line on stderr), 2 bad input, 130 interrupted
 (SIGTERM: the runner stops its nodes and writes the partial results). Anything else raised is
@@ -34,8 +34,9 @@ def _hook(name: str) -> str | None:
 
 
 def main(argv: list[str]) -> int:
-    from hil.config import RunConfig, RunError
-    from hil.runner import run
+    from hil.errors import RunError
+    from hil.run.config import RunConfig
+    from hil.run.runner import run
 
     rundir = Path(argv[0])
     spec = json.loads((rundir / "scenario.json").read_text())
@@ -63,9 +64,9 @@ def main(argv: list[str]) -> int:
 
 
 def _replay(r: dict, rundir: Path) -> None:
-    """A replay scenario: ``hil.replay`` into DIR (replay.json, replayed.log); its summary
+    """A replay scenario: ``hil.logs.replay`` into DIR (replay.json, replayed.log); its summary
     keys are the scenario's metrics (``metrics.json``), which the verdicts judge."""
-    from hil.replay import ReplayInput, replay
+    from hil.logs.replay import ReplayInput, replay
 
     inp = ReplayInput(target=r["target"], sets=r["sets"], options=r["options"],
                       signal_tol=r["signal_tol"])

@@ -8,7 +8,7 @@ from firmware.etb import ECU
 from firmware.etb.calibration import PARAMS
 from hil.etb.metrics import etb_metrics
 from hil.etb.profiles import CSV_HEADER, PROFILES, csv_setpoints, profile_setpoints
-from hil.targets import Target, TargetOption
+from hil.targets import Experiments, Target, TargetOption
 from plant_emulator.etb import PLANT
 
 
@@ -36,4 +36,12 @@ TARGET = Target(
                  "overshoot_pct", "settling_time_ms", "steady_state_error_pct", "max_stick_ms"),
     options=(TargetOption("compensation", "friction_mode", PARAMS["friction_mode"].choices,
                           "stribeck", "friction compensator (= --set friction_mode=...)"),),
+    identify=Experiments(
+        choices=("spring", "stribeck", "frf", "all"), module="hil.etb.identify",
+        help="spring (quasi-static ramp), stribeck (friction against speed), frf (closed-loop "
+             "multisine, G_th), all (the three, one calibration)",
+        figures=("identify.png",)),
+    commands=("hil.etb.cli",),
+    bench="hil.etb.bench",
+    startup_modules=("hil.etb.identify",),
 )

@@ -56,7 +56,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.identify import (
+from hil.run.experiment import (
     IdentifyConfig,
     IdentifyFailed,
     Progress,
@@ -773,7 +773,7 @@ def run_identify(which: str, icfg: IdentifyConfig, progress: Progress) -> dict:
     and ``identify.png`` in ``icfg.out``; returns the JSON."""
     from firmware.etb.calibration import PARAMS
     from hil.calfile import to_toml
-    from hil.identify import write_json
+    from hil.run.experiment import write_json
 
     outdir = Path(icfg.out)
     out, truth = identify(which, icfg, progress)

@@ -1,4 +1,5 @@
-"""The throttle's metrics: tracking (``hil.metrics``) on the plant trace, and the step bound."""
+"""The throttle's metrics: tracking (``hil.etb.tracking``) on the plant trace, and the step
+bound."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ from collections.abc import Iterator, Mapping
 from typing import Any
 
 from hil.etb.adapt_metrics import adapt_metrics
-from hil.metrics import TickChunk, tracking_metrics
+from hil.etb.tracking import TickChunk, tracking_metrics
 from plant_emulator.etb.params import etb_params
 from plant_emulator.etb.time_optimal import time_optimal_step
 from plant_emulator.trace import Trace

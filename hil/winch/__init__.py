@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 from firmware.winch import ECU
-from hil.targets import ProfileOption, Target
+from hil.targets import Experiments, ProfileOption, Target
 from hil.winch.metrics import winch_metrics
 from hil.winch.mpc_check import PROBE as MPC_PROBE
 from hil.winch.profiles import CSV_HEADER, PROFILES, csv_setpoints, profile_setpoints
@@ -42,4 +42,11 @@ TARGET = Target(
         ProfileOption("tp", "tp_s", "jonswap: peak period Tp, s (default 9)"),
     ),
     probe=MPC_PROBE,  # the MPC's solves against a float reference (hil.winch.mpc_check)
+    identify=Experiments(
+        choices=("winch",), module="hil.winch.identify",
+        help="winch (the MPC's prediction model: gain and time constant from corrected "
+             "voltage to speed)"),
+    commands=("hil.winch.cli",),
+    bench="hil.winch.bench",
+    startup_modules=("hil.winch.identify", "hil.winch.characterize"),
 )

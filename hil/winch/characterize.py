@@ -3,7 +3,7 @@
 Section II of the seed paper measures the valve before it is controlled: its hysteresis with
 and without dither, its dead band, its speed/voltage curve after the dead band is removed
 (Fig. 2), and (simulator, Fig. 8) the efficiency over line speed and load. The valve
-experiments run through the real HIL (``hil.identify.run_experiment``: the ECU and plant
+experiments run through the real HIL (``hil.run.experiment.run_experiment``: the ECU and plant
 processes, lockstep, the run's transport), the ECU in its actuator test routine
 (``control_mode=ramp_test``: a quasi-static triangle of linear-model voltage through the same
 corrections and dither as the PID's output); the efficiency sweep solves the plant's steady
@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.identify import IdentifyConfig, IdentifyFailed, run_experiment, write_json
+from hil.run.experiment import IdentifyConfig, IdentifyFailed, run_experiment, write_json
 from hil.winch.metrics import hysteresis_width_v
 
 CHOICES = ("hysteresis", "deadband", "gain", "efficiency", "all")

@@ -3,7 +3,7 @@
 What the MPC will predict with is the winch as the controller sees it after the dead-band and
 gain correction: the motor speed following the linear-model voltage ``u`` as a first-order lag,
 ``tau dw/dt = K u - w``, and the position its integral. Identified from the emulated plant
-through the real HIL (``hil.identify.run_experiment``), not read from the plant's parameters:
+through the real HIL (``hil.run.experiment.run_experiment``), not read from the plant's parameters:
 
 * the ECU runs its actuator test routine (``control_mode=ramp_test``): a triangle of ``u``
   through the same corrections and dither as the PID's output, fast enough that the lag shows
@@ -34,7 +34,14 @@ from pathlib import Path
 import numpy as np
 
 from canlayer.timebase import TICK_S
-from hil.identify import IdentifyConfig, IdentifyFailed, Progress, entry, run_experiment, write_json
+from hil.run.experiment import (
+    IdentifyConfig,
+    IdentifyFailed,
+    Progress,
+    entry,
+    run_experiment,
+    write_json,
+)
 
 CHOICES = ("winch",)
 STEP_S = 0.010  # the MPC's step (the paper's 10 ms)

@@ -16,7 +16,7 @@ line is one JSON object, flushed at once, so a run that crashes keeps what it re
 * ``{"kind": "cost", "solve": {...}, "predict": {...}, "solve_predict": {...}}`` when the
   ECU's loop ends: the cost of the timed ticks (the drivers' ``executive``-plus-COM tick, as
   ``task_1ms_*``) that ran a solve, the heave prediction's 100 ms task, or both
-  (``hil.timing.Histogram`` summaries, us); a crash loses these, not the samples;
+  (``hil.run.timing.Histogram`` summaries, us); a crash loses these, not the samples;
 * ``{"kind": "end", "solves": N}`` when the ECU's loop ends.
 
 **Metrics** (:func:`mpc_metrics`; every key is None for a PID run, like ``hysteresis_width_v``
@@ -75,8 +75,8 @@ from firmware.winch.mpc_design import (
     solve_float,
     theta_cost_matrix,
 )
+from hil.run.timing import Histogram
 from hil.targets import EcuProbe
-from hil.timing import Histogram
 
 SAMPLES_FILE = "mpc_samples.jsonl"
 SAMPLE_EVERY = 100  # every 100th solve: one a second (a solve every 10 ms)

@@ -207,8 +207,9 @@ def load_winch_run(rundir: Path) -> WinchRun:
     for a missing folder, one that holds no run, a run of another target, or a trace without a
     tracking error to show."""
     from firmware.winch.calibration import CONTROLLERS
-    from hil.config import RunConfig, RunError
-    from hil.results import ecu_states, load_trace
+    from hil.errors import RunError
+    from hil.run.config import RunConfig
+    from hil.run.results import ecu_states, load_trace
     from hil.winch.metrics import winch_metrics
 
     rundir = Path(rundir)
@@ -256,7 +257,7 @@ def plot_compare(run_a: Path, run_b: Path, out_png: Path) -> Figure:
 
     RunError (one line) for a folder :func:`load_winch_run` refuses, or two runs of different
     references."""
-    from hil.config import RunError
+    from hil.errors import RunError
 
     runs = [load_winch_run(run_a), load_winch_run(run_b)]
     if runs[0].reference != runs[1].reference:

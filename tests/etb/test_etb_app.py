@@ -405,7 +405,7 @@ def test_only_an_accepted_bench_sync_ticks_the_ecu() -> None:
     a repeated counter or the wrong length does not, and is counted."""
     b = EcuBench()
 
-    def deliver(msg: can.Message) -> None:  # what hil.drivers.run_ecu_lockstep does
+    def deliver(msg: can.Message) -> None:  # what hil.run.drivers.run_ecu_lockstep does
         if b.node.on_frame(msg):
             b.node.tick()
 

@@ -14,8 +14,8 @@ import pytest
 from hilrun import payloads, run_scenario
 
 from canlayer.params import CalibrationError
-from hil import inprocess
 from hil.calfile import read_calibration, to_toml
+from hil.run import inprocess
 from hil.targets import get_target
 from plant_emulator.etb.params import (
     BUS_FORMAT_FIELDS,

@@ -19,7 +19,7 @@ from clihelp import env, hil
 
 from canlayer.timebase import TICK_US
 from firmware.etb import ECU
-from hil.results import ecu_states
+from hil.run.results import ecu_states
 from hil.targets import get_target
 
 TIMEOUT_TICKS = int(ECU.params["rx_timeout_periods"].default)  # sensor frames come every tick

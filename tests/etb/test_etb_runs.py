@@ -7,13 +7,13 @@ from __future__ import annotations
 import can
 import numpy as np
 import pytest
+from goldens import GOLDEN_DIR, GOLDENS
 from hilrun import payloads, run_scenario
 
-import hil.nodes
+import hil.run.nodes
 from firmware.etb.calibration import build_calibration, design
 from firmware.node import make_ecu
 from plant_emulator.etb.params import DEFAULT_ETB
-from tools.regen_golden import GOLDEN_DIR, GOLDENS
 
 
 # ---------------------------------------------------------------- determinism
@@ -130,7 +130,7 @@ def _run_probing_friction(tmp_path, monkeypatch, comp: str, **kw) -> tuple[dict,
         node.tick = tick_and_read
         return node
 
-    monkeypatch.setattr(hil.nodes, "make_ecu", make_probed)
+    monkeypatch.setattr(hil.run.nodes, "make_ecu", make_probed)
     m, tr = run_scenario(tmp_path / comp, profile="sine", compensation=comp, **kw)
     return tr, probe
 

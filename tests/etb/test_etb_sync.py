@@ -14,7 +14,7 @@ from ecubench import etb_spec
 from canlayer.tester import BusTester
 from firmware.etb import ECU
 from firmware.node import make_ecu
-from hil.drivers import run_ecu_lockstep
+from hil.run.drivers import run_ecu_lockstep
 from plant_emulator.etb import PLANT
 from plant_emulator.etb.bench import EtbBench
 from plant_emulator.node import PlantNode

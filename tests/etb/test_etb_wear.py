@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil import inprocess
-from hil.results import ecu_states
+from hil.run import inprocess
+from hil.run.results import ecu_states
 from hil.targets import get_target
 from plant_emulator.etb.model import EtbPlant, holding_current
 from plant_emulator.etb.params import DEFAULT_ETB as P

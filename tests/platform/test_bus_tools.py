@@ -48,7 +48,7 @@ pytestmark = pytest.mark.slow
 TIMEOUT = 120
 FILLER_ID = 0x7FF  # not an id of the bus: logged by the tools, told apart from the run's frames
 
-_spec = importlib.util.spec_from_file_location("vcan_check", REPO / "tools" / "vcan_check.py")
+_spec = importlib.util.spec_from_file_location("vcan_check", REPO / "tests" / "vcan_check.py")
 assert _spec is not None and _spec.loader is not None
 vcan_check = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(vcan_check)

@@ -17,8 +17,8 @@ import pytest
 
 from hil.campaign.html import ReportError, check_results, write_html
 from hil.cli import main as hil_main
-from hil.config import RunConfig
-from hil.runner import run
+from hil.run.config import RunConfig
+from hil.run.runner import run
 
 NASTY = '<script>alert("x")</script> & \'q\''
 

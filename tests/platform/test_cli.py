@@ -171,10 +171,10 @@ def test_bench_only_winch_tick_runs_that_part_alone(tmp_path: Path) -> None:
 def test_bench_only_winch_realtime_runs_the_pid_and_the_mpc_in_real_time(tmp_path: Path) -> None:
     """``hil bench --only winch-realtime``: both controllers in real time, their misses side by
     side and the comparison as a target (its value recorded, never asserted)."""
-    from hil.benchmark import BENCH_ONLY
+    from hil.bench.benchmark import parts
 
     usage = hil("bench", "--help", env=_env(tmp_path)).stdout
-    assert "{" + ",".join(BENCH_ONLY) + "}" in usage  # the CLI's literal is the bench's list
+    assert "{" + ",".join(("all", *parts())) + "}" in usage  # every part, and only those
     r = hil("bench", "--only", "winch-realtime", "--realtime-duration", "0.5", "--out",
             str(tmp_path / "b"), env=_env(tmp_path), timeout=300)
     assert r.returncode == 0, r.stderr

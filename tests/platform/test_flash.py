@@ -27,8 +27,8 @@ import pytest
 from udsbench import image_for
 
 from canlayer.image import read_header
-from hil.diag import connect
-from hil.flash import flash
+from hil.tester.diag import connect
+from hil.tester.flash import flash
 from tests.clihelp import REPO, hil
 
 pytestmark = pytest.mark.slow

@@ -29,8 +29,9 @@ from canlayer.image import build_image, load_key, read_header
 from firmware.common import uds_defs as uds
 from firmware.common.seedkey import key_for_seed, secret_words
 from hil import cli
-from hil.config import RunError
-from hil.diag import (
+from hil.errors import RunError
+from hil.targets import get_target
+from hil.tester.diag import (
     DtcReport,
     FreezeFrame,
     UdsFailed,
@@ -51,8 +52,7 @@ from hil.diag import (
     read_dtcs,
     resolve_dids,
 )
-from hil.flash import ProgressBar, flash
-from hil.targets import get_target
+from hil.tester.flash import ProgressBar, flash
 from tests.clihelp import REPO, env, error_lines
 
 ETB = get_target("etb")

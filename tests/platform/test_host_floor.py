@@ -1,4 +1,4 @@
-"""The host floor (``hil.hostfloor``): a bare 1 ms loop per node CPU, its stalls and lost
+"""The host floor (``hil.bench.hostfloor``): a bare 1 ms loop per node CPU, its stalls and lost
 periods, and the stalls both CPUs see at once. Mechanics only: the stalls are made by stopping
 the probes (SIGSTOP), which a loaded host can only lengthen."""
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from clihelp import children_of, env, gone, start_hil
 
-from hil.hostfloor import PERIOD_NS, ROLES, coincident, host_floor, probe
+from hil.bench.hostfloor import PERIOD_NS, ROLES, coincident, host_floor, probe
 
 STOP_S = 0.06  # each probe is stopped this long: at least 59 periods lost, one stall
 

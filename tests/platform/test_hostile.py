@@ -52,7 +52,7 @@ from canlayer.secoc import SECURED_LENGTH, MacKey, SecOcLayout, frame_fv, secure
 from canlayer.transport.unixcan import UnixCanBus
 from firmware.etb import ECU
 from firmware.node import make_ecu
-from hil.drivers import run_ecu_lockstep
+from hil.run.drivers import run_ecu_lockstep
 from hil.targets import get_target
 
 SPEC = get_target("etb").bus_spec()

@@ -1,4 +1,4 @@
-"""The lockstep wait polls before it blocks, across processes only (hil.drivers)."""
+"""The lockstep wait polls before it blocks, across processes only (hil.run.drivers)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import can
 import pytest
 
 from canlayer.transport.unixcan import UnixCanBus
-from hil.drivers import LOCKSTEP_POLL_NS, _polls, _recv_polling
+from hil.run.drivers import LOCKSTEP_POLL_NS, _polls, _recv_polling
 
 
 @pytest.fixture(autouse=True)

@@ -16,9 +16,10 @@ import cantools
 import pytest
 
 from hil.cli import main as hil_main
-from hil.config import RunConfig, RunError
-from hil.logtools import find_signal, load_bus, parse_line
-from hil.runner import run
+from hil.errors import RunError
+from hil.logs.tools import find_signal, load_bus, parse_line
+from hil.run.config import RunConfig
+from hil.run.runner import run
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -215,7 +216,7 @@ def _png_size(path: Path) -> tuple[int, int]:
 def test_plot_draws_one_axis_per_signal_with_its_unit(run_dir: Path, tmp_path: Path,
                                                       capsys: pytest.CaptureFixture[str],
                                                       monkeypatch: pytest.MonkeyPatch) -> None:
-    from hil import logtools
+    from hil.logs import tools as logtools
 
     figs = []
     real = logtools.plot_signals
@@ -241,7 +242,7 @@ def test_plot_draws_one_axis_per_signal_with_its_unit(run_dir: Path, tmp_path: P
 
 
 def test_plot_axes_labels(run_dir: Path, tmp_path: Path) -> None:
-    from hil.logtools import decode_signals, plot_signals, resolve_signals
+    from hil.logs.tools import decode_signals, plot_signals, resolve_signals
 
     bus = load_bus([run_dir / "bus.dbc"])
     series, counts = decode_signals(run_dir / "frames.log",

@@ -1,5 +1,5 @@
-"""The pytest plugin (hil/pytest_plugin.py): the hil_scenario fixture, the hil_campaign marker
-with hil_case, campaign files collected as tests. Each test writes a tiny test module and
+"""The pytest plugin (hil/campaign/pytest_plugin.py): the hil_scenario fixture, the hil_campaign
+marker with hil_case, campaign files collected as tests. Each test writes a tiny test module and
 campaign (0.5 s steps on the virtual transport) and runs pytest on them in a subprocess
 (pytester), with this checkout's plugin given by ``-p`` (the installed entry point may be
 another checkout's, or missing) and no other plugin auto-loaded."""
@@ -52,7 +52,8 @@ def hil_pytester(pytester: pytest.Pytester, monkeypatch: pytest.MonkeyPatch) -> 
 
 
 def run(pt: pytest.Pytester, *args: str) -> pytest.RunResult:
-    return pt.runpytest_subprocess("-p", "hil.pytest_plugin", "-v", "--strict-markers", *args)
+    return pt.runpytest_subprocess("-p", "hil.campaign.pytest_plugin", "-v", "--strict-markers",
+                                   *args)
 
 
 def test_marker_parametrizes_by_scenario_and_fails_with_the_bound(
@@ -164,11 +165,11 @@ def test_an_installed_entry_point_loads_it(hil_pytester: pytest.Pytester,
     """As in a user's project with hil-bench installed: pytest finds it by its pytest11 entry
     point (here a dist-info of its own on PYTHONPATH), ``-p no:hil`` turns it off."""
     meta = tomllib.loads((REPO / "pyproject.toml").read_text())
-    assert meta["project"]["entry-points"]["pytest11"] == {"hil": "hil.pytest_plugin"}
+    assert meta["project"]["entry-points"]["pytest11"] == {"hil": "hil.campaign.pytest_plugin"}
     dist = hil_pytester.mkdir("site") / "hil_plugin_probe-0.dist-info"
     dist.mkdir()
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: hil-plugin-probe\nVersion: 0\n")
-    (dist / "entry_points.txt").write_text("[pytest11]\nhil = hil.pytest_plugin\n")
+    (dist / "entry_points.txt").write_text("[pytest11]\nhil = hil.campaign.pytest_plugin\n")
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join((os.environ["PYTHONPATH"],
                                                       str(dist.parent))))
     monkeypatch.delenv("PYTEST_DISABLE_PLUGIN_AUTOLOAD")
@@ -180,9 +181,12 @@ def test_an_installed_entry_point_loads_it(hil_pytester: pytest.Pytester,
 
 
 def test_the_plugin_imports_nothing_heavy() -> None:
-    code = ("import sys, hil.pytest_plugin; print(sorted(m for m in sys.modules if m in "
-            "('numpy', 'can', 'cantools', 'matplotlib') or m.startswith(('hil.campaign', "
-            "'hil.config', 'hil.runner', 'canlayer', 'firmware', 'plant_emulator'))))")
+    # the plugin's own package (a docstring) aside: nothing of the campaign machinery, the run
+    # or the libraries until a test asks for a scenario
+    code = ("import sys, hil.campaign.pytest_plugin; print(sorted(m for m in sys.modules if m in "
+            "('numpy', 'can', 'cantools', 'matplotlib') or m.startswith(('hil.campaign.', "
+            "'hil.run', 'canlayer', 'firmware', 'plant_emulator')) and m != "
+            "'hil.campaign.pytest_plugin'))")
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
                          check=True).stdout
     assert out.strip() == "[]"

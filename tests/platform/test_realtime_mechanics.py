@@ -1,6 +1,6 @@
 """Realtime mode's mechanics, on any host, loaded or not: never a timing threshold.
 
-* The real-time means (``hil.rt``) are in effect in the live children as ``metrics.json``
+* The real-time means (``hil.run.rt``) are in effect in the live children as ``metrics.json``
   records them (policy and priority, CPU, locked memory, read from ``/proc`` and
   ``os.sched_get*`` while the run goes on), or named as unavailable in one ``note:`` line; on a
   host that permits them (probed) they are all in effect; ``--rt off`` runs without any; a
@@ -47,8 +47,8 @@ from clihelp import (
 from canlayer.framelog import FrameLog
 from canlayer.transport import open_bus
 from firmware.node import make_ecu
-from hil import drivers, rt
-from hil.drivers import (
+from hil.run import drivers, rt
+from hil.run.drivers import (
     GC_YOUNG_LIMIT,
     PERIOD_NS,
     SEND_BACKLOG_FRAMES,
@@ -62,8 +62,8 @@ from hil.drivers import (
     run_ecu_realtime,
     run_plant,
 )
+from hil.run.timing_plot import display_edges_us, plot_timing, rebin
 from hil.targets import get_target
-from hil.timing_plot import display_edges_us, plot_timing, rebin
 from plant_emulator.node import PLANT_RX_TIMEOUT_PERIODS, PlantNode
 
 pytestmark = pytest.mark.slow

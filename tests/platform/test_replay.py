@@ -13,8 +13,8 @@ import pytest
 from hil.campaign.model import CampaignError, load_campaign
 from hil.campaign.run import run_campaign
 from hil.cli import main as hil_main
-from hil.config import RunConfig
-from hil.runner import run
+from hil.run.config import RunConfig
+from hil.run.runner import run
 
 GENEROUS = ("Duty=2", "CurrentFriction=1", "AdaptTraceP=2", "PreloadEst=0.01")
 

@@ -31,8 +31,8 @@ from clihelp import (
 from hilrun import payloads, run_scenario
 
 from canlayer.transport.unixcan import UnixCanBus
-from hil.drivers import LOCKSTEP_GUARD_S, SEND_TIMEOUT_S
-from hil.runner import STALL_S
+from hil.run.drivers import LOCKSTEP_GUARD_S, SEND_TIMEOUT_S
+from hil.run.runner import STALL_S
 
 BOUND_S = 6.0  # from the fault to the runner's exit, on a loaded 2-core machine
 
@@ -118,7 +118,7 @@ def test_a_firmware_task_that_never_returns_is_caught_by_the_watchdog(tmp_path: 
 
 
 def test_a_hung_task_in_the_thread_mode_is_reported_too(tmp_path: Path) -> None:
-    from hil.runner import RunFailed
+    from hil.errors import RunFailed
 
     with pytest.raises(RunFailed, match="ECU watchdog|lockstep lost"):
         run_scenario(tmp_path / "h", profile="step", duration_s=2.0, faults=["ecu-hang@0.5"])
@@ -129,10 +129,10 @@ def test_a_silent_ecu_in_the_one_thread_virtual_run_ends_with_an_error(tmp_path:
     """A virtual lockstep run has both nodes in one thread: an ECU that goes silent without a
     planned fault (its task returns, but it sends nothing from tick 300) must still be found
     by the plant's lockstep guard, the run ending with an error and not hanging."""
-    import hil.nodes
-    from hil.runner import RunFailed
+    import hil.run.nodes
+    from hil.errors import RunFailed
 
-    real = hil.nodes.make_ecu
+    real = hil.run.nodes.make_ecu
 
     def make_silent(*args, **kwargs):  # type: ignore[no-untyped-def]
         node = real(*args, **kwargs)
@@ -145,7 +145,7 @@ def test_a_silent_ecu_in_the_one_thread_virtual_run_ends_with_an_error(tmp_path:
         node.tick = silent_from_300
         return node
 
-    monkeypatch.setattr(hil.nodes, "make_ecu", make_silent)
+    monkeypatch.setattr(hil.run.nodes, "make_ecu", make_silent)
     t0 = time.monotonic()
     with pytest.raises(RunFailed, match="no accepted ETB_ACTUATION from the ECU.*lockstep lost"):
         run_scenario(tmp_path / "s", profile="step", duration_s=5.0)

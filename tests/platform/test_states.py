@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from firmware.common.states import STATE_NAMES
-from hil.results import ecu_states
+from hil.run.results import ecu_states
 from hil.targets import registry
 
 

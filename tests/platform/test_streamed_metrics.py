@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hil.etb.metrics import etb_metrics
-from hil.metrics import _ExactSum, compute_metrics, tracking_metrics
+from hil.etb.tracking import _ExactSum, compute_metrics, tracking_metrics
 from plant_emulator.trace import Trace, TraceReader
 
 CHUNK_ROWS = (1, 2, 3, 7, 40)

@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from canlayer.busload import BusLoadMeter, bus_load_from_frames
-from hil.config import RunError
-from hil.results import load_trace
+from hil.errors import RunError
+from hil.run.results import load_trace
 from plant_emulator.trace import TraceReader, TraceWriter
 
 # Frame times as a sorted sequence of gaps (a frame log is in time order).

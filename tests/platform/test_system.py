@@ -1,4 +1,4 @@
-"""Two targets on one bus (``hil run etb+winch``, ``hil.system``): no cross-talk (each member's
+"""Two targets on one bus (``hil run etb+winch``, ``hil.run.system``): no cross-talk (each member's
 trace is bit for bit its trace alone), each ECU and plant filters the other's frames, the run
 is deterministic across transports and repeats, the CAN FD bus keeps the 50 % budget, and the
 golden trace holds."""
@@ -13,12 +13,12 @@ import can
 import cantools
 import numpy as np
 import pytest
+from goldens import GOLDEN_DIR, SYSTEM_GOLDENS
 
-from hil.config import RunConfig
-from hil.runner import run
-from hil.system import SystemConfig, run_system
+from hil.run.config import RunConfig
+from hil.run.runner import run
+from hil.run.system import SystemConfig, run_system
 from tests.clihelp import REPO, node_processes
-from tools.regen_golden import GOLDEN_DIR, SYSTEM_GOLDENS
 
 PROFILES = {"etb": "staircase", "winch": "testcase"}
 DURATION_S = 1.5

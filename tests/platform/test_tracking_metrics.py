@@ -1,4 +1,4 @@
-"""Tests for hil.metrics on synthetic traces with known answers."""
+"""Tests for hil.etb.tracking on synthetic traces with known answers."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.metrics import (
+from hil.etb.tracking import (
     Step,
     compute_metrics,
     crossing_time_ms,

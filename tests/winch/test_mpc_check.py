@@ -14,8 +14,8 @@ import pytest
 from firmware.common.blocks.fgm import rate_box
 from firmware.winch.calibration import build_calibration, resolve
 from firmware.winch.mpc_design import Z_FRAC, solve_float
-from hil.config import RunConfig
-from hil.runner import run
+from hil.run.config import RunConfig
+from hil.run.runner import run
 from hil.winch.mpc_check import (
     KEYS,
     SAMPLE_EVERY,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.identify import IdentifyConfig
+from hil.run.experiment import IdentifyConfig
 from hil.winch.characterize import run_characterize
 from plant_emulator.winch.params import DEFAULT_WINCH
 

@@ -1,5 +1,5 @@
 """The PID | MPC comparison: ``hil.winch.plot.plot_compare`` (and ``hil plot-compare``) on two
-short runs, its one-line refusals, and ``tools/winch_table.py --mpc``'s verdicts and process
+short runs, its one-line refusals, and ``hil/winch/table.py --mpc``'s verdicts and process
 pool."""
 
 from __future__ import annotations
@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 
 from hil.cli import main as hil_main
-from hil.config import RunConfig, RunError
-from hil.runner import run
+from hil.errors import RunError
+from hil.run.config import RunConfig
+from hil.run.runner import run
+from hil.winch import table as wt
 from hil.winch.plot import plot_compare
-from tools import winch_table as wt
 
 
 def _short(out: Path, sets: dict | None = None) -> Path:

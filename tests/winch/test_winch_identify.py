@@ -14,7 +14,7 @@ import pytest
 from clihelp import hil
 
 from hil.calfile import read_calibration
-from hil.identify import IdentifyConfig
+from hil.run.experiment import IdentifyConfig
 from hil.targets import get_target
 from hil.winch.identify import fit_first_order, lag_response, run_identify, step_means
 

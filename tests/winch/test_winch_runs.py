@@ -1,4 +1,4 @@
-"""Whole winch runs through the HIL (``hil.runner.run``, virtual transport, lockstep): the PID's
+"""Whole winch runs through the HIL (``hil.run.runner.run``, virtual transport, lockstep): the PID's
 tracking against the paper's figures, what the corrections are worth, and each fault's
 documented ECU reaction."""
 
@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.config import RunConfig
-from hil.results import load_trace
-from hil.runner import run
+from hil.run.config import RunConfig
+from hil.run.results import load_trace
+from hil.run.runner import run
 
 
 def winch(tmp: Path, name: str, profile: str = "testcase", duration_s: float = 4.0,
@@ -143,7 +143,7 @@ def test_load_step_is_a_disturbance_the_pid_rejects(tmp_path: Path) -> None:
 def test_golden_trace(tmp_path: Path, name: str) -> None:
     """Regenerate on purpose only: python tools/regen_golden.py NAME (and say why in the
     commit). ``winch_mpc`` runs the MPC with the heave prediction in its preview."""
-    from tools.regen_golden import GOLDEN_DIR, GOLDENS
+    from goldens import GOLDEN_DIR, GOLDENS
 
     file, kw = GOLDENS[name]
     run(RunConfig(transport="virtual", out=str(tmp_path / "g"), plot=False, **kw))
@@ -161,7 +161,7 @@ def test_cantools_decodes_the_winch_log_and_the_fd_system_log(tmp_path: Path) ->
     import subprocess
     import sys
 
-    from hil.system import SystemConfig, run_system
+    from hil.run.system import SystemConfig, run_system
 
     winch(tmp_path, "w", "step", 0.5)
     run_system(SystemConfig(members=["etb", "winch"], duration_s=0.3, transport="virtual",

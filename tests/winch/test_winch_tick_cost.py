@@ -1,18 +1,18 @@
-"""``hil bench``'s winch tick cost (``hil.benchmark.winch_tick_cost``) and the tick timer it
-shares with ``tools/tick_cost.py`` (``hil.tickcost``): the keys are there for a tiny number of
-ticks; no speed is asserted."""
+"""``hil bench``'s winch tick cost (``hil.winch.bench.winch_tick_cost``) and the tick timer it
+shares with ``tools/tick_cost.py`` (``hil.bench.tickcost``): the keys are there for a tiny
+number of ticks; no speed is asserted."""
 
 from __future__ import annotations
 
 import pytest
 
-from hil.tickcost import TickTimer
+from hil.bench.tickcost import TickTimer
 
 
 def test_the_bench_times_the_winch_tick_with_pid_and_mpc() -> None:
     """``hil bench``'s ``winch_tick_us`` on 0.2 s each: every key there, the MPC's solve ticks
     apart (one in ten of the ticks in RUN); no speed is asserted."""
-    from hil.benchmark import winch_tick_cost
+    from hil.winch.bench import winch_tick_cost
 
     w = winch_tick_cost(0.2)
     for key in ("median", "p99", "max", "mean", "ticks"):

@@ -1,0 +1,1 @@
+"""Bus logs: tools for candump logs (``hil log``) and the log-replay regression (``hil replay``)."""
