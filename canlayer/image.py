@@ -15,7 +15,7 @@ offset  size  field            meaning
 ======  ====  ===============  ==========================================================
 0       4     magic            ``b"HBIM"``
 4       2     format_version   ``FORMAT_VERSION`` (1); another is refused
-6       1     target           ECU id (``TARGET_IDS``: etb 1, winch 2)
+6       1     target           ECU id (``TARGET_IDS``: each ECU declares its own)
 7       1     kind             ``IMAGE_KINDS``: calibration 1, configuration 2
 8       2     sw_major         software version major.minor.patch (0..65535 each)
 10      2     sw_minor
@@ -124,8 +124,9 @@ __all__ = [
 
 MAGIC = b"HBIM"
 FORMAT_VERSION = 1
-#: target name -> the ECU id in the header (append; never renumber)
-TARGET_IDS: dict[str, int] = {"etb": 1, "winch": 2}
+#: target name -> the ECU id in the header, filled by each ECU's declaration
+#: (``firmware.node.EcuDefinition.image_id``: :func:`register_target`); an id is never reused
+TARGET_IDS: dict[str, int] = {}
 #: image kind -> its id in the header
 IMAGE_KINDS: dict[str, int] = {"calibration": 1, "configuration": 2}
 TAG_SIZE = 32  # HMAC-SHA256
@@ -140,7 +141,7 @@ REAL_BITS = 62  # a real's raw value and its integer bits: |raw| < 2**62 + 1 fit
 HEADER_FIELDS = Struct(
     "magic" / Bytes(4),
     "format_version" / Int16ul,
-    "target" / Enum(Int8ul, **TARGET_IDS),
+    "target" / Int8ul,  # the ECU id: TARGET_IDS
     "kind" / Enum(Int8ul, **IMAGE_KINDS),
     "sw_major" / Int16ul,
     "sw_minor" / Int16ul,
@@ -158,6 +159,25 @@ HEADER_SIZE = HEADER.sizeof()
 MAX_PAYLOAD = MAX_IMAGE_SIZE - HEADER_SIZE - TAG_SIZE
 #: the payload entry of each kind
 ENTRY: dict[str, Construct] = {"bool": Int8ul, "enum": Int8ul, "int": Int32sl, "real": Int64sl}
+
+
+def register_target(name: str, image_id: int) -> None:
+    """Declare that images with ECU id ``image_id`` are for target ``name`` (each ECU's
+    declaration does, once); a second target on one id, or one target on two, is refused."""
+    if not 1 <= image_id <= 255:
+        raise ImageError(f"image id {image_id} of {name}: 1..255 expected")
+    known = TARGET_IDS.get(name)
+    other = next((t for t, i in TARGET_IDS.items() if i == image_id and t != name), None)
+    if known not in (None, image_id) or other is not None:
+        raise ImageError(f"image id {image_id} of {name}: "
+                         + (f"{name} has id {known}" if known not in (None, image_id)
+                            else f"taken by {other}"))
+    TARGET_IDS[name] = image_id
+
+
+def target_name(image_id: int) -> str | None:
+    """The target of ECU id ``image_id`` (None: no declared target has it)."""
+    return next((t for t, i in TARGET_IDS.items() if i == image_id), None)
 
 
 def header_fields() -> list[tuple[str, int, int]]:
@@ -345,7 +365,8 @@ def build_image(params: ParamSet, target: str, values: Mapping[str, object] | No
     payload = lay.payload.build(raw)
     assert len(payload) == lay.payload_size
     header = HEADER.build({"fields": {"value": {
-        "magic": MAGIC, "format_version": FORMAT_VERSION, "target": target, "kind": kind,
+        "magic": MAGIC, "format_version": FORMAT_VERSION, "target": TARGET_IDS[target],
+        "kind": kind,
         "sw_major": major, "sw_minor": minor, "sw_patch": patch,
         "param_count": len(lay.entries), "layout_id": lay.layout_id,
         "payload_length": len(payload), "payload_crc": crc32(payload)}}})
@@ -436,15 +457,16 @@ def read_header(blob: bytes) -> Header:
         stored = Int32ul.parse(blob[HEADER_SIZE - 4:HEADER_SIZE])
         raise ImageError(f"header checksum mismatch: stored 0x{stored:08x}, computed "
                          f"0x{crc32(blob[:HEADER_SIZE - 4]):08x}") from None
-    if not isinstance(f.target, str):
-        raise ImageError(f"unknown target id {int(f.target)} in the header")
+    target = target_name(f.target)
+    if target is None:
+        raise ImageError(f"unknown target id {f.target} in the header")
     if not isinstance(f.kind, str):
         raise ImageError(f"unknown image kind id {int(f.kind)} in the header")
     expected = HEADER_SIZE + f.payload_length + TAG_SIZE
     if f.payload_length > MAX_PAYLOAD or n != expected:
         raise ImageError(f"length mismatch: the header says {HEADER_SIZE} + {f.payload_length}"
                          f" + {TAG_SIZE} = {expected} bytes, the image has {n}")
-    return Header(FORMAT_VERSION, str(f.target), int(f.target), str(f.kind), int(f.kind),
+    return Header(FORMAT_VERSION, target, int(f.target), str(f.kind), int(f.kind),
                   (f.sw_major, f.sw_minor, f.sw_patch), f.param_count, f.layout_id,
                   f.payload_length, f.payload_crc, h.header_crc)
 

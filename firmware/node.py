@@ -38,6 +38,7 @@ from canlayer import checked
 from canlayer.com import AttrBinding, ComRx, ComTx, RxMessage, TxMessage
 from canlayer.dbc import BusSpec, DbcError, MessageSpec, SyncTick
 from canlayer.e2e import E2E_OK, E2ERxState, e2e_check
+from canlayer.image import register_target
 from canlayer.message import data_frame, fd_frame
 from canlayer.params import ParamSet
 from canlayer.rxaudit import ConflictLog
@@ -72,6 +73,13 @@ class EcuDefinition:
     signal_map: Mapping[tuple[str, str], FwSignal]
     dtc_info: Mapping[int, tuple[str, str, str]]
     status_state: tuple[str, str] = ("", "EcuState")  # (message, signal) the ECU reports in
+    # the ECU id in its calibration images' header (canlayer.image; None: it takes no image);
+    # never reused for another target
+    image_id: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.image_id is not None:
+            register_target(self.target, self.image_id)
 
 
 def error_text(ex: Executive) -> str | None:

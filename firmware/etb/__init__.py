@@ -22,4 +22,5 @@ ECU = EcuDefinition(
     signal_map=SIGNAL_MAP,
     dtc_info=DTC_INFO,
     status_state=("ETB_STATUS", "EcuState"),
+    image_id=1,
 )

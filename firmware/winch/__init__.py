@@ -23,4 +23,5 @@ ECU = EcuDefinition(
     signal_map=SIGNAL_MAP,
     dtc_info=DTC_INFO,
     status_state=("WINCH_STATUS", "EcuState"),
+    image_id=2,
 )

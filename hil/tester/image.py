@@ -68,8 +68,8 @@ def image_target(name: str) -> Target:
     except TargetError as exc:
         raise RunError(str(exc)) from None
     if name not in TARGET_IDS:
-        raise RunError(f"target {name} has no image id (canlayer/image.py TARGET_IDS: "
-                       f"{', '.join(TARGET_IDS)})")
+        raise RunError(f"target {name} has no image id (its EcuDefinition's image_id; "
+                       f"targets with images: {', '.join(TARGET_IDS)})")
     return t
 
 

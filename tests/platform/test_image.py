@@ -70,7 +70,7 @@ def test_the_header_layout_is_pinned() -> None:
     assert HEADER_SIZE == 32 and TAG_SIZE == 32 and MAX_IMAGE_SIZE == 65536
     assert {k: c.sizeof() for k, c in ENTRY.items()} == {"bool": 1, "enum": 1, "int": 4,
                                                          "real": 8}
-    assert TARGET_IDS == {"etb": 1, "winch": 2}
+    assert TARGET_IDS == {"etb": 1, "winch": 2}  # declared by firmware.etb, firmware.winch
     assert crc32(b"123456789") == 0xCBF43926  # the IEEE 802.3 CRC-32's check value
 
 
@@ -524,3 +524,17 @@ def test_a_truncated_image_file_is_bad_input(tmp_path) -> None:
     assert r.returncode == 2 and error_lines(r.stderr) == [
         f"error: {f}: length mismatch: the header says 32 + 368 + 32 = 432 bytes, the image "
         "has 431"]
+
+
+def test_an_image_id_belongs_to_one_target() -> None:
+    from canlayer.image import register_target, target_name
+
+    register_target("etb", 1)  # declared again, the same: nothing changes
+    assert target_name(1) == "etb" and target_name(200) is None
+    with pytest.raises(ImageError, match="taken by etb"):
+        register_target("other", 1)
+    with pytest.raises(ImageError, match="etb has id 1"):
+        register_target("etb", 7)
+    with pytest.raises(ImageError, match="1..255"):
+        register_target("other", 256)
+    assert TARGET_IDS == {"etb": 1, "winch": 2}
